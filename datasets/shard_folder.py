@@ -1,0 +1,204 @@
+"""Shard folders (DESIGN.md, "Shard folders"; after lerobot's dataset layout).
+
+    <folder>/meta/info.json                     FolderInfo: kind, format version, config, ...
+    <folder>/meta/stats.json                    normalisation statistics (motion shards)
+    <folder>/meta/objects.parquet               object table (motion shards)
+    <folder>/data/<split>/shard-00000.parquet   one row per clip
+
+This module owns the folder-level facts shared by every folder kind (motion, storyboard,
+generated): path templates, ``info.json`` reading/writing with format-version checks,
+atomic writes, and the tensor-column convention below. Each folder kind declares its Arrow
+schema once, in its own module, with :func:`tensor_field`.
+
+Tensor columns: an array of per-row shape (d0, d1, ...) is stored as a flat
+``list<float32>`` (row-major), with the symbolic shape, unit and frame in the field's
+metadata (``shape``, ``unit``, ``frame``, ``doc``); the concrete dimensions come from the
+row's integer columns named in the shape (e.g. ``num_humans``, ``num_frames``). Plain
+pyarrow, pandas, polars and DuckDB read it; nothing is pickled.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from sketch2colab.datasets.errors import FormatVersionError, InputFormatError
+
+INFO_PATH = "meta/info.json"
+STATS_PATH = "meta/stats.json"
+OBJECTS_PATH = "meta/objects.parquet"
+SKIPPED_PATH = "meta/skipped.json"
+SHARD_TEMPLATE = "data/{split}/shard-{index:05d}.parquet"
+
+# Format version per folder kind; bump on any schema change and add a migration note here.
+FORMAT_VERSIONS: dict[str, str] = {"motion": "1.0", "storyboard": "1.0", "generated": "1.0"}
+UPGRADE_HINT = "re-run the stage that wrote it with this version of sketch2colab"
+
+
+@dataclass(frozen=True)
+class FolderInfo:
+    """The contents of ``meta/info.json``."""
+
+    kind: str
+    format_version: str
+    stage: str
+    code_version: str
+    config: dict[str, Any] = field(default_factory=dict)
+    fps: float | None = None
+    skeleton: str = "smpl22"
+    camera_convention: str = ""
+    input_fingerprints: dict[str, str] = field(default_factory=dict)
+    rows_per_split: dict[str, int] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in FORMAT_VERSIONS:
+            raise InputFormatError(f"unknown shard folder kind {self.kind!r}; "
+                                   f"expected one of {sorted(FORMAT_VERSIONS)}")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file and a rename (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def atomic_write_table(table: pa.Table, path: Path, row_group_size: int | None = None) -> None:
+    """Write a Parquet file atomically. Output bytes depend only on the table's contents."""
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, row_group_size=row_group_size, compression="zstd",
+                   write_statistics=True)
+    atomic_write_bytes(path, sink.getvalue().to_pybytes())
+
+
+def write_info(folder: Path, info: FolderInfo) -> None:
+    atomic_write_json(Path(folder) / INFO_PATH, asdict(info))
+
+
+def read_info(folder: Path, kind: str) -> FolderInfo:
+    """Read and check ``meta/info.json`` of a folder expected to be of ``kind``.
+
+    Raises:
+        InputFormatError: the folder or its info file is missing or unreadable, or it is
+            a folder of another kind.
+        FormatVersionError: it was written with another format version.
+    """
+    folder = Path(folder)
+    path = folder / INFO_PATH
+    if not folder.is_dir():
+        raise InputFormatError(f"{folder}: no such folder")
+    if not path.is_file():
+        raise InputFormatError(f"{path}: missing; is {folder} a {kind} shard folder?")
+    try:
+        raw = json.loads(path.read_text())
+        info = FolderInfo(**raw)
+    except (json.JSONDecodeError, TypeError) as err:
+        raise InputFormatError(f"{path}: not a valid info.json ({err})") from None
+    if info.kind != kind:
+        raise InputFormatError(f"{folder}: is a {info.kind!r} shard folder, expected {kind!r}")
+    expected = FORMAT_VERSIONS[kind]
+    if info.format_version != expected:
+        raise FormatVersionError(
+            f"{folder}: {kind} shards of format version {info.format_version}, this "
+            f"sketch2colab reads {expected}; {UPGRADE_HINT}")
+    return info
+
+
+def shard_path(folder: Path, split: str, index: int) -> Path:
+    return Path(folder) / SHARD_TEMPLATE.format(split=split, index=index)
+
+
+def list_shards(folder: Path, split: str | None = None) -> list[Path]:
+    """Finished shard files of a folder (temporary files excluded), sorted."""
+    data = Path(folder) / "data"
+    splits = [split] if split else sorted(p.name for p in data.glob("*") if p.is_dir())
+    return [p for s in splits for p in sorted((data / s).glob("shard-*.parquet"))]
+
+
+def read_parquet(path: Path, columns: list[str] | None = None) -> pa.Table:
+    """Read one Parquet file, turning corruption into a one-line error naming the file."""
+    try:
+        return pq.read_table(path, columns=columns)
+    except (pa.ArrowInvalid, OSError) as err:
+        raise InputFormatError(f"{path}: unreadable Parquet file ({err}); delete it and "
+                               f"re-run the stage that wrote it") from None
+
+
+def iter_folder_tables(folder: Path, kind: str, split: str | None = None,
+                       columns: list[str] | None = None) -> Iterator[pa.Table]:
+    """Check the folder's info and yield each shard's table."""
+    read_info(folder, kind)
+    for path in list_shards(folder, split):
+        yield read_parquet(path, columns)
+
+
+def tensor_field(name: str, shape: str, unit: str = "", frame: str = "", doc: str = "",
+                 dtype: pa.DataType = pa.float32()) -> pa.Field:
+    """A flat tensor column with its symbolic shape, unit and frame in the metadata."""
+    meta = {"shape": shape, "unit": unit, "frame": frame, "doc": doc}
+    return pa.field(name, pa.list_(dtype), nullable=False,
+                    metadata={k: v for k, v in meta.items() if v})
+
+
+def tensor_column(arrays: list[np.ndarray], dtype: np.dtype = np.float32) -> pa.Array:
+    """Per-row arrays -> one flat ``list<dtype>`` column (row-major)."""
+    flat = [np.ascontiguousarray(a, dtype=dtype).reshape(-1) for a in arrays]
+    offsets = np.zeros(len(flat) + 1, np.int32)
+    np.cumsum([len(f) for f in flat], out=offsets[1:])
+    values = np.concatenate(flat) if flat else np.zeros(0, dtype)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values))
+
+
+def column_arrays(column: pa.ChunkedArray | pa.Array, shapes: list[tuple[int, ...]],
+                  dtype: np.dtype = np.float32) -> list[np.ndarray]:
+    """Inverse of :func:`tensor_column`: one reshaped numpy array per row (zero-copy views)."""
+    chunks = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
+    out: list[np.ndarray] = []
+    for chunk in chunks:
+        offsets = chunk.offsets.to_numpy()
+        values = chunk.values.to_numpy(zero_copy_only=False).astype(dtype, copy=False)
+        for i in range(len(chunk)):
+            shape = shapes[len(out)]
+            row = values[offsets[i]:offsets[i + 1]]
+            if row.size != int(np.prod(shape)):
+                raise InputFormatError(f"tensor column {column!r:.40}: row {len(out)} has "
+                                       f"{row.size} values, shape {shape} needs {np.prod(shape)}")
+            out.append(row.reshape(shape))
+    return out
+
+
+def fingerprint_files(paths: list[Path]) -> str:
+    """A short content hash of files (names, sizes, mtimes), for ``input_fingerprints``."""
+    h = hashlib.sha256()
+    for p in sorted(Path(x) for x in paths):
+        st = p.stat()
+        h.update(f"{p.name}:{st.st_size}:{int(st.st_mtime)}".encode())
+    return h.hexdigest()[:16]
+
+
+def clip_seed(global_seed: int, clip_id: str) -> int:
+    """The per-clip seed derived from ``(global_seed, clip_id)`` (DESIGN.md)."""
+    digest = hashlib.sha256(f"{global_seed}:{clip_id}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & 0x7FFF_FFFF_FFFF_FFFF
