@@ -41,14 +41,18 @@ def _numpy_compatible(fn: Callable) -> Callable:
             return fn(x, *args, **kwargs)
         arr = np.asarray(x)
         dtype = arr.dtype if np.issubdtype(arr.dtype, np.floating) else np.float64
-        args = tuple(torch.as_tensor(np.asarray(a, np.float64)) if isinstance(a, np.ndarray) else a
-                     for a in args)
-        out = fn(torch.as_tensor(arr, dtype=torch.float64), *args, **kwargs)
+        args = tuple(_to_torch64(a) if isinstance(a, np.ndarray) else a for a in args)
+        out = fn(_to_torch64(arr), *args, **kwargs)
         if isinstance(out, tuple):
             return tuple(o.numpy().astype(dtype) for o in out)
         return out.numpy().astype(dtype)
 
     return wrapper
+
+
+def _to_torch64(arr: np.ndarray) -> torch.Tensor:
+    """float64 tensor sharing memory where it can (copies read-only or strided inputs)."""
+    return torch.from_numpy(np.require(arr, np.float64, ["C", "W"]))
 
 
 def _skew(v: torch.Tensor) -> torch.Tensor:
