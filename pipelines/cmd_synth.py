@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from sketch2colab.datasets.synth.generate import FORMATS, SynthConfig, run as run_synth
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("synth", help="generate the built-in two-person dataset "
@@ -11,9 +13,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--clips", type=int, default=24, help="sequences per format")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--format", choices=("core4d", "interhuman", "both"), default="both")
+    p.add_argument("--format", choices=FORMATS, default="both")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise NotImplementedError("filled in by the generator work")
+    config = SynthConfig(clips=args.clips, seed=args.seed, format=args.format)
+    for root in run_synth(config, args.out):
+        print(f"wrote {root}")
+    return 0
