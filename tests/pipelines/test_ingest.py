@@ -1,0 +1,173 @@
+"""The ingest stage on an in-memory source: windows, floor, canonical start, skips, stats,
+object table, resume with identical bytes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from factories import FakeSequenceSource, make_clip, make_source
+from sketch2colab.datasets import load_motion_folder
+from sketch2colab.datasets.canonicalize import pair_facing
+from sketch2colab.datasets.errors import ConfigError, InputFormatError
+from sketch2colab.datasets.motion_shards import load_motion_objects
+from sketch2colab.datasets.shard_folder import SKIPPED_PATH, STATS_PATH, read_info
+from sketch2colab.datasets.skeleton import PELVIS
+from sketch2colab.datasets.sources import SkipRecord
+from sketch2colab.datasets.stats import MIN_STD, load_motion_stats
+from sketch2colab.pipelines import ingest
+
+CONFIG = ingest.IngestConfig(clip_frames=16, stride=8, sequences_per_shard=2, row_group_size=4,
+                             sdf_resolution=6)
+
+
+def _source(**kw) -> FakeSequenceSource:
+    """5 good sequences (40..68 frames), a broken one, a short one, one with an unknown mesh."""
+    base = make_source(num_sequences=5, num_frames=40, bad_ids=("seq_bad",), **kw)
+    short = make_clip(10, clip_id="seq_short").replace(dataset="fake")
+    alien = make_clip(20, clip_id="seq_alien").replace(dataset="fake", object_names=("vase007",))
+    sequences = {**base._sequences, "seq_short": short, "seq_alien": alien}
+    return FakeSequenceSource(sequences, base._objects, dataset="fake", bad_ids=("seq_bad",),
+                              scan_skips=[SkipRecord("9999", "/raw/9999", "in ignore list")])
+
+
+@pytest.fixture(scope="module")
+def ingested(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ingest") / "motion"
+    source = _source()
+    return source, out, ingest.run(source, out, CONFIG)
+
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_window_starts_hand_computed():
+    assert ingest.window_starts(40, 16, 8) == [0, 8, 16, 24]
+    assert ingest.window_starts(16, 16, 8) == [0]
+    assert ingest.window_starts(15, 16, 8) == []
+
+
+def test_windows_ids_splits_and_counts(ingested):
+    source, out, result = ingested
+    clips = list(load_motion_folder(out))
+    # sequence i has 40 + 7 i frames -> len(range(0, 40 + 7 i - 15, 8)) windows
+    per_seq = {f"seq{i:03d}": len(range(0, 40 + 7 * i - 15, 8)) for i in range(5)}
+    assert len(clips) == sum(per_seq.values())
+    for sid, n in per_seq.items():
+        mine = sorted((c for c in clips if c.source_id == sid), key=lambda c: c.start_frame)
+        assert [c.start_frame for c in mine] == [8 * k for k in range(n)]
+        assert [c.clip_id for c in mine] == [f"fake:{sid}:{8 * k}" for k in range(n)]
+        assert {c.split for c in mine} == {source._sequences[sid].split}
+        assert all(c.num_frames == 16 and c.text == source._sequences[sid].text for c in mine)
+    rows = {s: sum(c.split == s for c in clips) for s in ("train", "val", "test")}
+    assert result.rows_per_split == rows == read_info(out, "motion").rows_per_split
+
+
+def test_floor_per_sequence_and_canonical_start(ingested):
+    source, out, _ = ingested
+    for clip in load_motion_folder(out):
+        raw = source._sequences[clip.source_id]
+        floor = raw.positions[..., 1].min()
+        want_y = raw.positions[:, clip.start_frame:clip.start_frame + 16, :, 1] - floor
+        np.testing.assert_allclose(clip.positions[..., 1], want_y, atol=1e-5)
+        first = clip.positions[:, 0]
+        np.testing.assert_allclose(first[:, PELVIS].mean(0)[[0, 2]], 0.0, atol=1e-5)
+        np.testing.assert_allclose(pair_facing(first), [0, 0, 1], atol=1e-5)
+
+
+def test_skipped_json_lists_every_skip_with_reason(ingested):
+    _, out, result = ingested
+    skipped = json.loads((out / SKIPPED_PATH).read_text())
+    by_id = {s["source_id"]: s["reason"] for s in skipped}
+    assert set(by_id) == {"9999", "seq_bad", "seq_short", "seq_alien"}
+    assert by_id["9999"] == "in ignore list"
+    assert "NaN" in by_id["seq_bad"] and "seq_bad.npz" in by_id["seq_bad"]
+    assert by_id["seq_short"] == "10 frames, shorter than one window of 16"
+    assert "vase007" in by_id["seq_alien"]
+    assert result.num_skipped == 4
+
+
+def test_stats_match_numpy_over_train_clips(ingested):
+    _, out, _ = ingested
+    train = list(load_motion_folder(out, split="train"))
+    pos = np.stack([c.positions for c in train]).astype(np.float64)  # (B, H, N, 22, 3)
+    stats = load_motion_stats(out)
+    np.testing.assert_allclose(stats["positions"][0], pos.mean(axis=(0, 1, 2)), atol=1e-5)
+    np.testing.assert_allclose(stats["positions"][1], np.maximum(pos.std(axis=(0, 1, 2)), MIN_STD),
+                               atol=1e-5)
+    vel = np.diff(pos, axis=2)
+    np.testing.assert_allclose(stats["velocities"][1], np.maximum(vel.std(axis=(0, 1, 2)), MIN_STD),
+                               atol=1e-5)
+    poses = np.stack([c.object_poses for c in train])
+    # The boxes only ever turn about +Y: quaternion x and z are constant 0, std is clamped.
+    np.testing.assert_allclose(stats["object_poses"][1][[4, 6]], MIN_STD)
+    assert stats["object_poses"][1][5] > MIN_STD
+    assert stats["object_anchors"][0].shape == (10, 3)
+    raw = json.loads((out / STATS_PATH).read_text())
+    assert raw["num_clips"] == len(train)
+    assert raw["channels"]["positions"]["count"] == pos.shape[0] * pos.shape[1] * pos.shape[2]
+    assert raw["channels"]["object_poses"]["count"] == poses.shape[0] * poses.shape[2]
+
+
+def test_object_table_written(ingested):
+    source, out, _ = ingested
+    objects = load_motion_objects(out)
+    assert list(objects) == ["box001"]
+    np.testing.assert_array_equal(objects["box001"].asset.anchors,
+                                  source.objects()["box001"].anchors)
+    assert objects["box001"].sdf.shape == (6, 6, 6)
+
+
+def test_on_error_fail_raises(tmp_path):
+    config = ingest.IngestConfig(clip_frames=16, stride=8, on_error="fail", sdf_resolution=4)
+    with pytest.raises(InputFormatError, match="seq_bad.npz: transl contains NaN"):
+        ingest.run(make_source(2, bad_ids=("seq_bad",)), tmp_path / "out", config)
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_interrupted_run_resumes_to_identical_bytes(tmp_path, ingested):
+    _, reference, _ = ingested
+    source = _source()
+    done = []
+
+    def crash_after_three():
+        done.append(1)
+        if len(done) == 3:  # inside the second chunk of two sequences
+            raise _Interrupt
+
+    with pytest.raises(_Interrupt):
+        ingest.run(source, tmp_path / "m", CONFIG, on_sequence=crash_after_three)
+    assert not (tmp_path / "m/meta/info.json").exists()
+    first_loads = dict(source.load_counts)
+    result = ingest.run(source, tmp_path / "m", CONFIG)
+    assert result.reused_chunks == 1
+    chunk0 = source.sequence_ids()[:2]
+    assert all(source.load_counts[s] == first_loads[s] for s in chunk0)  # not reloaded
+    assert _files(tmp_path / "m") == _files(reference)
+    assert not (tmp_path / "m/meta/progress").exists()
+
+
+def test_rerun_finished_is_a_no_op_and_other_config_is_refused(ingested):
+    source, out, _ = ingested
+    before = _files(out)
+    again = ingest.run(source, out, CONFIG)
+    assert again.already_complete and _files(out) == before
+    other = ingest.IngestConfig(clip_frames=12, stride=8, sdf_resolution=6)
+    with pytest.raises(ConfigError, match="another config or input"):
+        ingest.run(source, out, other)
+
+
+@pytest.mark.parametrize("kw,msg", [({"clip_frames": 0}, "clip_frames must be > 0, got 0"),
+                                    ({"on_error": "ignore"}, "on_error must be one of"),
+                                    ({"split_mode": "random"}, "'random'"),
+                                    ({"sdf_resolution": 1}, "sdf_resolution must be >= 2, got 1")])
+def test_config_validation(kw, msg):
+    with pytest.raises(ConfigError, match=msg):
+        ingest.IngestConfig(**kw)
