@@ -1,0 +1,75 @@
+"""Soft closest-point distance to a polyline (Supp. S2.5.2, Eqs. S20–S21), 2D or 3D.
+
+A polyline is a padded vertex tensor (..., V, D) plus a segment mask (..., V − 1): segment s
+joins vertices s and s + 1 and is valid where the mask is True. A multi-stroke sketch is one
+vertex list with the segment between two strokes marked invalid (a break); padding vertices
+have invalid segments too. Zero-length (degenerate) segments are valid and measure the
+distance to their single point.
+
+Notation (code -> paper): ``scale`` -> s_2D (or s_3D for Eq. S25), ``arc_length`` -> L_{h,j}
+(measured on the normalised vertices, so s cancels and d_s is the distance as a fraction of
+the polyline's length), ``tau`` -> τ_seg.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from sketch2colab.models.energies.normalization import safe_norm
+
+_DEGENERATE_LENGTH2 = 1e-18
+
+
+def point_segment_distances(points: torch.Tensor, starts: torch.Tensor,
+                            ends: torch.Tensor) -> torch.Tensor:
+    """‖x − Proj_[a, b](x)‖₂ for every point and segment (inside Eq. S20).
+
+    Args:
+        points: (..., P, D).
+        starts, ends: (..., S, D) segment end points a_s, b_s.
+
+    Returns:
+        (..., P, S) Euclidean distances; a zero-length segment gives ‖x − a‖.
+    """
+    along = ends - starts  # (..., S, D)
+    rel = points[..., :, None, :] - starts[..., None, :, :]  # (..., P, S, D)
+    length2 = along.square().sum(-1)[..., None, :]  # (..., 1, S)
+    degenerate = length2 <= _DEGENERATE_LENGTH2
+    raw = (rel * along[..., None, :, :]).sum(-1) / torch.where(degenerate, 1.0, length2)
+    t = torch.where(degenerate, torch.zeros_like(raw), raw.clamp(0.0, 1.0))  # (..., P, S)
+    return safe_norm(rel - t[..., None] * along[..., None, :, :])
+
+
+def soft_polyline_distance(points: torch.Tensor, vertices: torch.Tensor,
+                           segment_mask: torch.Tensor, scale: torch.Tensor, tau: float,
+                           min_arc_length: float = 1e-6) -> torch.Tensor:
+    """dist(x, P) of Eq. (S21) with the normalised segment distances d_s of Eq. (S20).
+
+    dist = −τ log Σ_s exp(−d_s/τ), a stable log-sum-exp over valid segments. It is a soft
+    minimum: min_s d_s − τ log S_valid <= dist <= min_s d_s, → min_s d_s as τ → 0; note it can
+    be negative when a point lies on a many-segment polyline (the paper's definition).
+
+    Args:
+        points: (B, ..., P, D) query points x (pixels or metres).
+        vertices: (B, ..., V, D) polyline vertices, same units.
+        segment_mask: (B, ..., V − 1) bool, valid segments.
+        scale: (B,) s_2D or s_3D, same units.
+        tau: τ_seg.
+        min_arc_length: floor on the normalised arc length L.
+
+    Returns:
+        (B, ..., P) dimensionless distances; 0 for a polyline without valid segments.
+    """
+    shape = (-1,) + (1,) * (vertices.dim() - 1)
+    scale = scale.view(shape)  # (B, 1, ..., 1)
+    x_bar = points / scale
+    v_bar = vertices / scale
+    starts, ends = v_bar[..., :-1, :], v_bar[..., 1:, :]  # (B, ..., S, D)
+    has_segment = segment_mask.any(-1)  # (B, ...)
+    mask = segment_mask | ~has_segment[..., None]  # keep empty polylines finite, zeroed below
+    seg_len = safe_norm(ends - starts) * mask  # (B, ..., S)
+    arc_length = seg_len.sum(-1).clamp_min(min_arc_length)  # L, (B, ...)
+    d = point_segment_distances(x_bar, starts, ends) / arc_length[..., None, None]  # (B,...,P,S)
+    logits = (-d / tau).masked_fill(~mask[..., None, :], float("-inf"))
+    dist = -tau * torch.logsumexp(logits, -1)  # (B, ..., P)
+    return torch.where(has_segment[..., None], dist, torch.zeros_like(dist))

@@ -1,0 +1,98 @@
+"""Interaction energies, Eqs. (S26)–(S29), and the CTMC contact gate of (S45)."""
+
+import pytest
+import torch
+
+from factories import make_energy_batch
+from sketch2colab.models.energies import (
+    EnergyConfig, SDFGrid, contact_energy, ctmc_contact_gate, huber, joint_anchor_distances,
+    joint_joint_distances, joint_surface_distances, spacing_energy, total_energy,
+)
+
+
+def _t(x):
+    return torch.tensor(x, dtype=torch.float64)
+
+
+def test_huber_both_branches_meet_at_delta():
+    delta = 0.02
+    r = _t([0.02, -0.02, 0.01, 0.05, 0.0])
+    # at |r| = δ: r²/(2δ) = δ/2 = |r| − δ/2; inside 1e-4/0.04; outside 0.05 − 0.01
+    assert torch.allclose(huber(r, delta), _t([0.01, 0.01, 0.0025, 0.04, 0.0]))
+    below, above = huber(_t([delta - 1e-9]), delta), huber(_t([delta + 1e-9]), delta)
+    assert below.item() == pytest.approx(above.item(), abs=1e-8)
+
+
+def test_contact_and_spacing_hand_computed():
+    cfg = EnergyConfig()
+    s_3d = _t([0.5])
+    distances = _t([[[0.005, 0.1], [0.0, 0.0]]])  # (B=1, P=2, N=2), metres
+    active = torch.tensor([[[True, True], [False, False]]])
+    # r = d/s − m_cnt = 0.0 and 0.19 -> ψ = 0 and 0.19 − 0.01; mean over 2 active elements
+    assert contact_energy(distances, active, s_3d, cfg).item() == pytest.approx(0.18 / 2)
+    # spacing: [0.04 − d/s]_+ = 0.03 and 0 -> ψ(0.03) = 0.03 − 0.01
+    assert spacing_energy(distances, active, s_3d, cfg).item() == pytest.approx(0.02 / 2)
+    nothing = torch.zeros_like(active)
+    assert contact_energy(distances, nothing, s_3d, cfg).item() == 0.0
+
+
+def test_pair_distances():
+    b = make_energy_batch(clips=2, num_frames=4)
+    pos, anchors = b["positions"], b["anchors"]
+    pairs = torch.tensor([[[0, 20, 0, 8], [1, 21, 0, 9]]]).expand(2, 2, 4)
+    d = joint_anchor_distances(pos, anchors, pairs)
+    assert d.shape == (2, 2, 4)
+    assert d[1, 1, 3].item() == pytest.approx((pos[1, 1, 3, 21] - anchors[1, 0, 3, 9]).norm().item())
+    hh = joint_joint_distances(pos, torch.tensor([[[0, 20, 1, 21]]]).expand(2, 1, 4))
+    assert hh[0, 0, 2].item() == pytest.approx((pos[0, 0, 2, 20] - pos[0, 1, 2, 21]).norm().item())
+
+
+def test_joint_surface_distance_through_the_box_sdf():
+    b = make_energy_batch(clips=1, num_frames=2, humans=1)
+    grids = SDFGrid(b["sdf_values"], b["sdf_origin"], b["sdf_voxel"])
+    positions = b["positions"].clone()
+    centre = b["object_poses"][0, 0, :, :3]  # box centre per frame (identity rotation)
+    positions[0, 0, :, 20] = centre + _t([0.0, 0.25, 0.0])  # 5 cm above the 0.4 m tall box
+    positions[0, 0, :, 21] = centre  # at the centre: 0.2 m inside
+    d = joint_surface_distances(positions, b["object_poses"], grids,
+                                torch.tensor([[[0, 20, 0], [0, 21, 0]]]))
+    assert torch.allclose(d[0, 0], _t([0.05, 0.05]), atol=1e-9)
+    assert torch.allclose(d[0, 1], _t([-0.2, -0.2]), atol=1e-9)
+
+
+def test_ctmc_gate_and_its_use_in_the_total():
+    pi = _t([[0.2, 0.5, 0.3], [1.0, 0.0, 0.0]]).requires_grad_()
+    gate = ctmc_contact_gate(pi, 2.0, 4.0)
+    assert torch.allclose(gate, _t([2.0 * 0.5 + 4.0 * 0.3, 0.0]))
+    assert not ctmc_contact_gate(pi, 2.0, 4.0, detach=True).requires_grad
+    terms = {"cnt": _t([1.0, 1.0]), "sp": _t([0.2, 0.2])}
+    total = total_energy(terms, _t([0.0, 0.0]), contact_gate=gate)
+    assert torch.allclose(total, gate + 0.5 * 0.2)
+
+
+def test_batched_equals_per_clip_loop():
+    gen = torch.Generator().manual_seed(0)
+    d = torch.rand(3, 4, 5, generator=gen, dtype=torch.float64) * 0.05
+    active = torch.rand(3, 4, 5, generator=gen) > 0.3
+    s = _t([0.3, 0.5, 0.4])
+    for fn in (contact_energy, spacing_energy):
+        full = fn(d, active, s)
+        for c in range(3):
+            assert fn(d[c:c + 1], active[c:c + 1], s[c:c + 1]).item() == pytest.approx(full[c].item())
+
+
+def test_gradcheck_contact_spacing_and_surface():
+    gen = torch.Generator().manual_seed(3)
+    d = (torch.rand(2, 3, 4, generator=gen, dtype=torch.float64) * 0.06).requires_grad_()
+    active = torch.ones(2, 3, 4, dtype=torch.bool)
+    s = _t([0.4, 0.45])
+    assert torch.autograd.gradcheck(lambda x: contact_energy(x, active, s), (d,))
+    assert torch.autograd.gradcheck(lambda x: spacing_energy(x, active, s), (d,))
+    b = make_energy_batch(clips=1, num_frames=2, humans=1)
+    grids = SDFGrid(b["sdf_values"], b["sdf_origin"], b["sdf_voxel"])
+    pos = b["positions"].clone()
+    pos[0, 0, :, 20] = b["object_poses"][0, 0, :, :3] + _t([0.13, 0.27, 0.07])
+    pos.requires_grad_()
+    pairs = torch.tensor([[[0, 20, 0]]])
+    assert torch.autograd.gradcheck(
+        lambda p: joint_surface_distances(p, b["object_poses"], grids, pairs), (pos,))

@@ -1,0 +1,123 @@
+"""Keyframe and trajectory energies, Eqs. (S22)–(S25)."""
+
+import pytest
+import torch
+
+from factories import make_energy_batch
+from sketch2colab.models.energies import (
+    EnergyConfig, gather_trajectory_joints, keyframe_energy_2d, keyframe_energy_3d,
+    trajectory_energy_2d, trajectory_energy_3d,
+)
+
+
+def _key2d(b, positions=None, keyposes=None, weights=None):
+    weights = torch.ones_like(b["keyposes_2d"][..., 0]) if weights is None else weights
+    return keyframe_energy_2d(
+        b["positions"] if positions is None else positions,
+        b["keyposes_2d"] if keyposes is None else keyposes, b["locations"], b["keyframe_mask"],
+        b["joint_mask"], weights, b["s_2d"], b["intrinsics"], b["world_to_camera"])
+
+
+def _key3d(b, positions=None):
+    return keyframe_energy_3d(b["positions"] if positions is None else positions,
+                              b["keyposes_3d"], b["locations"], b["keyframe_mask"],
+                              b["joint_mask"], b["s_3d"])
+
+
+def _tr2d(b, positions=None, cfg=EnergyConfig()):
+    weights = torch.ones(*b["segment_mask"].shape[:-1], b["positions"].shape[2],
+                         dtype=b["s_2d"].dtype)
+    return trajectory_energy_2d(
+        b["positions"] if positions is None else positions, b["joints"], b["polylines"],
+        b["segment_mask"], b["intervals"], b["trajectory_mask"], weights, b["s_2d"],
+        b["intrinsics"], b["world_to_camera"], cfg)
+
+
+def _tr3d(b, positions=None, cfg=EnergyConfig()):
+    return trajectory_energy_3d(
+        b["positions"] if positions is None else positions, b["joints"], b["lifted_paths"],
+        b["segment_mask"], b["intervals"], b["trajectory_mask"], b["s_3d"], cfg)
+
+
+def test_keyframe_energies_are_zero_on_ground_truth():
+    b = make_energy_batch()
+    assert torch.allclose(_key2d(b), torch.zeros(2, dtype=torch.float64), atol=1e-20)
+    assert torch.allclose(_key3d(b), torch.zeros(2, dtype=torch.float64), atol=1e-20)
+
+
+def test_keyframe_energy_2d_hand_computed():
+    b = make_energy_batch(clips=1)
+    keyposes = b["keyposes_2d"].clone()
+    keyposes[0, 1, 0, 20] += torch.tensor([30.0, 40.0], dtype=torch.float64)  # 50 px, s_2D 300
+    weights = torch.ones_like(keyposes[..., 0])
+    weights[0, 1, 0, 20] = 0.5
+    mask = b["joint_mask"].clone()
+    mask[0, 0, 1] = False  # human 1 not drawn in keyframe 0: 22 fewer active elements
+    b["joint_mask"] = mask
+    z = 2 * 2 * 22 - 22  # two real keyframes (the third is padding) x 2 humans x 22 joints
+    expected = 0.5 * (50.0 / 300.0) ** 2 / z
+    assert _key2d(b, keyposes=keyposes, weights=weights).item() == pytest.approx(expected)
+    keyposes[0, 2] += 1000.0  # the padded keyframe does not count
+    assert _key2d(b, keyposes=keyposes, weights=weights).item() == pytest.approx(expected)
+
+
+def test_keyframe_energy_3d_hand_computed():
+    b = make_energy_batch(clips=1)
+    moved = b["keyposes_3d"].clone()
+    moved[0, 0, 1, 7, 1] += 0.1  # 10 cm at one joint of keyframe 0
+    b["keyposes_3d"] = moved
+    expected = (0.1 / b["s_3d"].item()) ** 2 / (2 * 2 * 22)
+    assert _key3d(b).item() == pytest.approx(expected)
+
+
+def test_trajectory_energies_vanish_on_ground_truth_as_tau_goes_to_zero():
+    b = make_energy_batch()
+    sharp = EnergyConfig(tau_seg=1e-6)
+    assert _tr2d(b, cfg=sharp).abs().max().item() < 1e-9
+    assert _tr3d(b, cfg=sharp).abs().max().item() < 1e-9
+    # with τ_seg = 0.02 the log-sum-exp soft-min is below 0 on the path, so E_tr > 0 (S21)
+    assert (_tr3d(b) > 0).all()
+
+
+def test_trajectory_energy_3d_hand_computed_and_interval_masking():
+    b = make_energy_batch(clips=1, num_frames=16, humans=1)
+    b["segment_mask"][:] = False
+    b["segment_mask"][..., 0] = True  # each trajectory is its first segment only
+    b["trajectory_mask"][0, 0, 1:] = False  # keep the pelvis trajectory
+    b["intervals"] = torch.tensor([[[[0.0, 0.0], [0.0, 15.0], [0.0, 15.0]]]], dtype=torch.float64)
+    path = b["lifted_paths"][0, 0, 0]
+    seg = path[1] - path[0]
+    normal = torch.linalg.cross(seg, torch.tensor([0.0, 1.0, 0.3], dtype=torch.float64))
+    offset = 0.02 * normal / normal.norm()
+    positions = b["positions"].clone()
+    positions[0, 0, 0, 0] = (path[0] + path[1]) / 2 + offset  # 2 cm off the segment's middle
+    expected = (0.02 / seg.norm().item()) ** 2  # d_s = (0.02/s)/(|seg|/s); one active element
+    assert _tr3d(b, positions, EnergyConfig(tau_seg=1e-8)).item() == pytest.approx(expected)
+
+
+def test_batched_equals_per_clip_loop():
+    b = make_energy_batch(clips=3, num_frames=12)
+    positions = b["positions"] + 0.02 * torch.randn(b["positions"].shape, dtype=torch.float64,
+                                                    generator=torch.Generator().manual_seed(0))
+    fns = (_key2d, _key3d, _tr2d, _tr3d)
+    batched = [fn(b, positions) for fn in fns]
+    for c in range(3):
+        single = {k: v[c:c + 1] for k, v in b.items()}
+        for fn, full in zip(fns, batched):
+            assert fn(single, positions[c:c + 1]).item() == pytest.approx(full[c].item())
+
+
+def test_gather_trajectory_joints_shape_and_values():
+    b = make_energy_batch(clips=1)
+    paths = gather_trajectory_joints(b["positions"], b["joints"])
+    assert paths.shape == (1, 2, 3, 16, 3)
+    assert torch.equal(paths[0, 1, 2], b["positions"][0, 1, :, 21])
+
+
+@pytest.mark.parametrize("energy", [_key2d, _key3d, _tr2d, _tr3d])
+def test_gradcheck(energy):
+    b = make_energy_batch(clips=1, num_frames=6, humans=1, keyframes=2)
+    gen = torch.Generator().manual_seed(2)
+    start = (b["positions"] + 0.03 * torch.randn(b["positions"].shape, generator=gen,
+                                                 dtype=torch.float64)).requires_grad_()
+    assert torch.autograd.gradcheck(lambda p: energy(b, p), (start,))

@@ -1,0 +1,165 @@
+"""SDF fields and the penetration energy, Eq. (S30)."""
+
+import numpy as np
+import pytest
+import torch
+
+from factories import make_box_asset, make_energy_batch
+from sketch2colab.datasets.rotations import A2Q
+from sketch2colab.models.energies import (
+    BONE_RADII, EnergyConfig, SDFGrid, capsule_axis_samples, capsule_body_sdf, grid_sdf,
+    object_sdf, penetration_energy, sample_object_surface, world_to_object,
+)
+
+
+def _t(x):
+    return torch.tensor(x, dtype=torch.float64)
+
+
+def _unit_box_grid():
+    """Analytic SDF of the unit cube [-0.5, 0.5]³ on a 5³ grid spanning [-1, 1]³."""
+    axis = torch.linspace(-1, 1, 5, dtype=torch.float64)
+    gz, gy, gx = torch.meshgrid(axis, axis, axis, indexing="ij")
+    q = torch.stack([gx, gy, gz], -1).abs() - 0.5
+    values = q.clamp_min(0).norm(dim=-1) + q.amax(-1).clamp_max(0)  # (D, H, W)
+    return values[None], _t([[-1.0, -1.0, -1.0]]), _t([0.5])
+
+
+def test_sdf_lookup_inside_a_unit_box():
+    values, origin, voxel = _unit_box_grid()
+    points = _t([[[0.0, 0.0, 0.0], [0.25, 0.0, 0.0], [0.0, -0.4, 0.1], [0.75, 0.0, 0.0]]])
+    # centre −0.5 (a grid point); x = 0.25: halfway between −0.5 (x = 0) and 0 (x = 0.5);
+    # (0, −0.4, 0.1): only the corner (0, 0, 0) of its cell is non-zero (−0.5), with trilinear
+    # weight (1 − 0.8)(1 − 0.2) -> −0.08; x = 0.75: halfway between 0 and 0.5
+    expected = _t([[-0.5, -0.25, -0.08, 0.25]])
+    assert torch.allclose(grid_sdf(points, values, origin, voxel), expected)
+
+
+def test_sdf_outside_the_grid_adds_the_distance_to_the_grid_box():
+    values, origin, voxel = _unit_box_grid()
+    far = _t([[[3.0, 0.0, 0.0]]])  # grid box ends at x = 1 where the SDF is 0.5
+    assert grid_sdf(far, values, origin, voxel).item() == pytest.approx(0.5 + 2.0)
+
+
+def test_world_to_object_and_object_sdf_follow_the_pose():
+    values, origin, voxel = _unit_box_grid()
+    grids = SDFGrid(values[None], origin[None], voxel[None])
+    quat = torch.from_numpy(A2Q(np.array([0.0, np.pi / 2, 0.0])))  # 90° about +Y
+    pose = torch.cat([_t([2.0, 1.0, 0.0]), quat]).view(1, 1, 1, 7)
+    local = world_to_object(_t([[2.0, 1.0, 0.25]]), pose[0, 0])
+    assert torch.allclose(local, _t([[-0.25, 0.0, 0.0]]), atol=1e-12)  # R_y(90°)ᵀ (0, 0, 0.25)
+    d = object_sdf(_t([[[[2.0, 1.0, 0.25], [2.0, 1.0, 0.0]]]]), pose, grids)
+    assert torch.allclose(d, _t([[[[-0.25, -0.5]]]]), atol=1e-12)
+
+
+def test_capsule_body_sdf_hand_computed():
+    pos = torch.zeros(22, 3, dtype=torch.float64)
+    pos[:, 0] = torch.arange(22, dtype=torch.float64) * 10.0  # bones far apart along x
+    pos[20] = pos[18] + _t([0.0, 0.0, 1.0])  # left forearm: elbow -> wrist along z
+    point = pos[18] + _t([0.1, 0.0, 0.5])  # 10 cm from the forearm axis
+    d = capsule_body_sdf(point[None], pos)
+    assert d.item() == pytest.approx(0.1 - BONE_RADII["left_wrist"])
+
+
+def test_capsule_samples_lie_on_bones():
+    samples = capsule_axis_samples(torch.zeros(1, 22, 3, dtype=torch.float64) + 1.0, 3)
+    assert samples.shape == (1, 63, 3) and torch.allclose(samples, torch.ones_like(samples))
+
+
+def test_object_surface_samples_are_on_the_mesh_and_seeded():
+    box = make_box_asset(extents=(0.6, 0.4, 0.4))
+    a = sample_object_surface(box.vertices, box.faces, 50, np.random.default_rng(0))
+    b = sample_object_surface(box.vertices, box.faces, 50, np.random.default_rng(0))
+    np.testing.assert_array_equal(a, b)
+    on_face = np.isclose(np.abs(a) / [0.3, 0.2, 0.2], 1.0, atol=1e-5).any(-1)
+    assert a.shape == (50, 3) and on_face.all()
+
+
+def _grids(b):
+    return SDFGrid(b["sdf_values"], b["sdf_origin"], b["sdf_voxel"])
+
+
+def _apart_and_lifted(b):
+    """Ground truth moved so nothing touches: humans 1.5 m apart, 10 cm up; box 3 m away."""
+    pos = b["positions"].clone()
+    pos[:, 0, ..., 2] -= 1.0
+    pos[:, 1, ..., 2] += 1.0
+    pos[..., 1] += 0.1 - pos[..., 1].amin()
+    poses = b["object_poses"].clone()
+    poses[..., 0] += 3.0
+    return pos, poses
+
+
+def test_penetration_is_zero_when_nothing_overlaps():
+    b = make_energy_batch(clips=2, num_frames=4)
+    pos, poses = _apart_and_lifted(b)
+    e = penetration_energy(pos, b["s_3d"], poses, b["object_points"], _grids(b))
+    assert torch.equal(e, torch.zeros(2, dtype=torch.float64))
+
+
+def test_penetration_hand_computed_object_below_ground():
+    b = make_energy_batch(clips=1, num_frames=4)
+    pos, poses = _apart_and_lifted(b)
+    poses[..., 1] = 0.1  # box centre 0.1 m up: its 4 bottom corners are 0.1 m below ground
+    e = penetration_energy(pos, b["s_3d"], poses, b["object_points"], _grids(b))
+    count = 4 * (2 * 63 + 8)  # N · (H · 21 · S + O · P)
+    expected = 4 * 4 * (0.1 / b["s_3d"].item()) ** 2 / count
+    assert e.item() == pytest.approx(expected)
+    ground_only = penetration_energy(pos, b["s_3d"])
+    assert ground_only.item() == 0.0
+
+
+def test_penetration_counts_human_overlap_and_human_in_object():
+    b = make_energy_batch(clips=1, num_frames=3)
+    pos, poses = _apart_and_lifted(b)
+    free = penetration_energy(pos, b["s_3d"], poses, b["object_points"], _grids(b))
+    overlap = pos.clone()
+    overlap[:, 1] = overlap[:, 0] + _t([0.05, 0.0, 0.0])  # two bodies almost coincide
+    assert penetration_energy(overlap, b["s_3d"], poses, b["object_points"], _grids(b)) > free
+    hh_off = EnergyConfig(lambda_hh=0.0)
+    assert penetration_energy(overlap, b["s_3d"], poses, b["object_points"], _grids(b),
+                              cfg=hh_off).item() == 0.0
+    poses_in = poses.clone()
+    poses_in[..., :3] = pos[:, 0, :, 0][:, None]  # box around human 0's pelvis
+    assert penetration_energy(pos, b["s_3d"], poses_in, b["object_points"], _grids(b)) > free
+
+
+def test_padding_objects_are_ignored():
+    b = make_energy_batch(clips=1, num_frames=3, objects=2)
+    pos, poses = _apart_and_lifted(b)
+    poses[:, 1, :, :3] = pos[:, 0, :, 0]  # object 1 sits inside human 0 and below ground
+    poses[:, 1, :, 1] = 0.0
+    mask = torch.tensor([[True, False]])
+    e = penetration_energy(pos, b["s_3d"], poses, b["object_points"], _grids(b), mask)
+    assert e.item() == 0.0
+
+
+def test_batched_equals_per_clip_loop():
+    b = make_energy_batch(clips=3, num_frames=3)
+    pos = b["positions"].clone()
+    full = penetration_energy(pos, b["s_3d"], b["object_poses"], b["object_points"], _grids(b))
+    for c in range(3):
+        one = {k: v[c:c + 1] for k, v in b.items()}
+        e = penetration_energy(pos[c:c + 1], one["s_3d"], one["object_poses"],
+                               one["object_points"], _grids(one))
+        assert e.item() == pytest.approx(full[c].item())
+
+
+def test_gradcheck():
+    b = make_energy_batch(clips=1, num_frames=2, objects=2)
+    base = b["positions"][:, :, :1].clone()  # one frame
+    base[:, 1] = base[:, 0] + _t([0.07, 0.013, 0.021])  # overlapping bodies
+    free_joints = [0, 3, 9, 18, 20]  # the spine and one arm move, the rest is fixed
+    free = base[:, :, :, free_joints].clone().requires_grad_()
+    poses = b["object_poses"][:, :, :1].clone()
+    poses[:, 0, :, :3] = base[:, 0, :, 0] + _t([0.011, 0.023, 0.037])
+    poses[:, 1, :, :3] = poses[:, 0, :, :3] + _t([0.13, -0.05, 0.07])  # objects overlap
+    poses[:, 1, :, 1] = 0.05  # and dip below the ground
+    poses = poses.requires_grad_()
+
+    def energy(joints, q):
+        pos = base.clone()
+        pos[:, :, :, free_joints] = joints
+        return penetration_energy(pos, b["s_3d"], q, b["object_points"], _grids(b))
+
+    assert torch.autograd.gradcheck(energy, (free, poses))
