@@ -3,14 +3,28 @@
 Convention (one place): OpenCV pinhole. Camera frame x right, y down, z forward (looking
 along +z); ``world_to_camera`` (4, 4) maps homogeneous world points (Y up, metres) to the
 camera frame; ``intrinsics`` K = [[f, 0, cx], [0, f, cy], [0, 0, 1]] in pixels; pixel (0, 0)
-is the top-left corner of a ``width`` × ``height`` canvas.
+is the top-left corner of a ``width`` × ``height`` canvas (so pixel i covers [i, i + 1)).
+
+:func:`fit_camera_to_clip` fits one such camera per clip (perspective or orthographic).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
 import torch
 
+from sketch2colab.datasets.errors import ConfigError
+from sketch2colab.datasets.skeleton import HIPS, PELVIS
+
+if TYPE_CHECKING:
+    from sketch2colab.datasets.motion import MotionClip
+    from sketch2colab.storyboard.types import Camera
+
 _MIN_DEPTH = 1e-6
+_UP = np.array([0.0, 1.0, 0.0])
 
 
 def project_points(points: torch.Tensor, intrinsics: torch.Tensor,
@@ -42,3 +56,168 @@ def project_points_orthographic(points: torch.Tensor, intrinsics: torch.Tensor,
 
 
 PROJECTIONS = {"perspective": project_points, "orthographic": project_points_orthographic}
+
+
+def project_points_numpy(points: np.ndarray, intrinsics: np.ndarray, world_to_camera: np.ndarray,
+                         model: str = "perspective") -> np.ndarray:
+    """The numpy fast path of :data:`PROJECTIONS`: the same formulas, no autograd.
+
+    Used by ``Camera.project`` and the storyboard synthesis, where torch's per-call overhead
+    would dominate. Tested equal to :func:`project_points` / :func:`project_points_orthographic`.
+
+    Args:
+        points: (..., 3) world points, metres.
+        intrinsics: (3, 3) K.
+        world_to_camera: (4, 4) extrinsics.
+        model: "perspective" or "orthographic".
+
+    Returns:
+        (..., 2) float64 pixels.
+    """
+    k = np.asarray(intrinsics, np.float64)
+    e = np.asarray(world_to_camera, np.float64)
+    pts = np.asarray(points, np.float64)
+    cam = pts.reshape(-1, 3) @ e[:3, :3].T + e[:3, 3]               # (P, 3); flat: one BLAS call
+    if model == "orthographic":
+        uv = cam[:, :2] @ k[:2, :2].T + k[:2, 2]
+    elif model == "perspective":
+        uv = (cam[:, :2] / np.maximum(cam[:, 2:3], _MIN_DEPTH)) @ k[:2, :2].T + k[:2, 2]
+    else:
+        raise ValueError(f"camera model must be one of {sorted(PROJECTIONS)}, got {model!r}")
+    return uv.reshape(*pts.shape[:-1], 2)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """How the per-clip sketch camera is fitted (Supp. S4.1 step 1).
+
+    Attributes:
+        model: "perspective" (pinhole) or "orthographic" (Sketch2Anim's convention).
+        canvas_size: square canvas side, pixels.
+        elevation_deg: (min, max) camera elevation above the horizon, degrees.
+        azimuth_offset_deg: (min, max) |azimuth| offset from the pair's facing, degrees;
+            the sign is drawn at random.
+        distance_factor: camera distance from the clip's centre, in bounding-sphere radii.
+        fill: fraction of the canvas the projected clip spans along its longer side.
+        min_radius: floor on the bounding-sphere radius, metres (static single joints).
+    """
+
+    model: str = "perspective"
+    canvas_size: int = 512
+    elevation_deg: tuple[float, float] = (15.0, 30.0)
+    azimuth_offset_deg: tuple[float, float] = (30.0, 45.0)
+    distance_factor: float = 3.0
+    fill: float = 0.85
+    min_radius: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.model not in PROJECTIONS:
+            raise ConfigError(f"camera.model must be one of {sorted(PROJECTIONS)}, got {self.model!r}")
+        if not (isinstance(self.canvas_size, int) and self.canvas_size >= 16):
+            raise ConfigError(f"camera.canvas_size must be an int >= 16, got {self.canvas_size!r}")
+        lo, hi = float_range(self, "elevation_deg")
+        if not -89.0 <= lo <= hi <= 89.0:
+            raise ConfigError(f"camera.elevation_deg must lie in [-89, 89], got {(lo, hi)}")
+        lo, hi = float_range(self, "azimuth_offset_deg")
+        if not 0.0 <= lo <= hi <= 180.0:
+            raise ConfigError(f"camera.azimuth_offset_deg must lie in [0, 180], got {(lo, hi)}")
+        if not self.distance_factor >= 1.5:
+            raise ConfigError(f"camera.distance_factor must be >= 1.5, got {self.distance_factor}")
+        if not 0.0 < self.fill <= 1.0:
+            raise ConfigError(f"camera.fill must be in (0, 1], got {self.fill}")
+        if not self.min_radius > 0.0:
+            raise ConfigError(f"camera.min_radius must be > 0, got {self.min_radius}")
+
+
+def float_range(config: object, name: str) -> tuple[float, float]:
+    """Validate a (min, max) field of a frozen config and store it back as a float tuple."""
+    value = getattr(config, name)
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be a (min, max) pair, got {value!r}") from None
+    if not lo <= hi:
+        raise ConfigError(f"{name} must have min <= max, got {value!r}")
+    object.__setattr__(config, name, (lo, hi))
+    return lo, hi
+
+
+def pair_facing(positions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The horizontal direction the camera looks at the pair from, a unit (x, z) vector.
+
+    Each body's facing is ``across × up`` with ``across`` = left hip − right hip (rest pose:
+    +Z). For two people more than 10 cm apart the view axis is perpendicular to the line
+    joining their mean pelvis positions (both stay in profile, neither hides the other), on
+    the side their summed facing points to; a coin from ``rng`` breaks the tie when they face
+    each other. One person: their mean facing.
+
+    Args:
+        positions: (H, N, 22, 3) joint positions, metres.
+        rng: draws exactly one number, whatever the branch (so the draw order is fixed).
+    """
+    coin = 1.0 if rng.random() < 0.5 else -1.0
+    across = positions[:, :, HIPS[0]] - positions[:, :, HIPS[1]]        # (H, N, 3)
+    facing = np.stack([-across[..., 2], across[..., 0]], -1).mean(1)    # (H, 2) in (x, z)
+    total = facing.sum(0)
+    if positions.shape[0] >= 2:
+        pelvis = positions[:, :, PELVIS][:, :, [0, 2]].mean(1)          # (H, 2)
+        link = pelvis[1] - pelvis[0]
+        if np.linalg.norm(link) > 0.1:
+            side = np.array([-link[1], link[0]]) / np.linalg.norm(link)
+            agree = float(side @ total)
+            return side * (np.sign(agree) if abs(agree) > 1e-3 * len(facing) else coin)
+    norm = np.linalg.norm(total)
+    return total / norm if norm > 1e-6 else np.array([0.0, 1.0])
+
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """OpenCV world_to_camera (4, 4) for a camera at ``eye`` looking at ``target`` (Y up)."""
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, _UP)
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    rot = np.stack([right, down, forward])                              # rows: camera axes
+    extrinsics = np.eye(4)
+    extrinsics[:3, :3] = rot
+    extrinsics[:3, 3] = -rot @ eye
+    return extrinsics
+
+
+def fit_camera_to_clip(clip: MotionClip, config: CameraConfig, rng: np.random.Generator) -> Camera:
+    """Fit the clip's fixed sketch camera so the pair (and objects) fill the canvas.
+
+    Elevation and azimuth offset are drawn from ``config``'s ranges relative to
+    :func:`pair_facing`; the camera sits ``distance_factor`` bounding-sphere radii from the
+    centre of the clip's bounding box, looking at it. The focal length (perspective) or the
+    pixels-per-metre (orthographic) and the principal point are then set so the projected
+    joints and anchors of every frame span ``fill`` of the canvas, centred.
+
+    Args:
+        clip: the motion clip (all frames of all humans and object anchors are framed).
+        config: camera parameters.
+        rng: draws 3 numbers (side coin, elevation, azimuth offset with its sign).
+    """
+    from sketch2colab.storyboard.types import Camera  # types imports this module
+
+    points = np.concatenate([clip.positions.reshape(-1, 3), clip.object_anchors.reshape(-1, 3)])
+    points = np.ascontiguousarray(points.T, np.float64)                  # (3, P): fast reductions
+    facing = pair_facing(clip.positions, rng)
+    elevation = np.deg2rad(rng.uniform(*config.elevation_deg))
+    offset = rng.uniform(-1.0, 1.0)
+    lo, hi = np.deg2rad(config.azimuth_offset_deg)
+    azimuth = np.arctan2(facing[0], facing[1]) + np.sign(offset) * (lo + abs(offset) * (hi - lo))
+    centre = (points.min(1) + points.max(1)) / 2.0
+    offsets = points - centre[:, None]
+    radius = max(float(np.sqrt(np.einsum("ip,ip->p", offsets, offsets).max())), config.min_radius)
+    direction = np.array([np.cos(elevation) * np.sin(azimuth), np.sin(elevation),
+                          np.cos(elevation) * np.cos(azimuth)])
+    extrinsics = look_at(centre + config.distance_factor * radius * direction, centre)
+    cam = extrinsics[:3, :3] @ points + extrinsics[:3, 3:]              # (3, P)
+    plane = cam[:2] if config.model == "orthographic" else cam[:2] / cam[2:]
+    low, high = plane.min(1), plane.max(1)
+    size = config.canvas_size
+    scale = config.fill * size / max(float((high - low).max()), 1e-9)
+    centre_px = size / 2.0 - scale * (low + high) / 2.0
+    intrinsics = np.array([[scale, 0.0, centre_px[0]], [0.0, scale, centre_px[1]], [0.0, 0.0, 1.0]])
+    return Camera(intrinsics=intrinsics, world_to_camera=extrinsics, width=size, height=size,
+                  model=config.model)

@@ -11,9 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from sketch2colab.storyboard.camera import PROJECTIONS
+from sketch2colab.storyboard.camera import PROJECTIONS, project_points_numpy
 
 
 @dataclass(frozen=True)
@@ -38,12 +37,11 @@ class Camera:
             raise ValueError(f"camera model must be one of {sorted(PROJECTIONS)}, got {self.model!r}")
 
     def project(self, points_world: np.ndarray) -> np.ndarray:
-        """Π_cam for numpy points (..., 3) -> pixels (..., 2), float64."""
-        pts = np.asarray(points_world, np.float64)
-        flat = torch.from_numpy(pts.reshape(-1, 3))
-        uv = PROJECTIONS[self.model](flat, torch.from_numpy(np.asarray(self.intrinsics, np.float64)),
-                                     torch.from_numpy(np.asarray(self.world_to_camera, np.float64)))
-        return uv.numpy().reshape(*pts.shape[:-1], 2)
+        """Π_cam for numpy points (..., 3) -> pixels (..., 2), float64.
+
+        Uses the numpy fast path of the same formulas (``camera.project_points_numpy``).
+        """
+        return project_points_numpy(points_world, self.intrinsics, self.world_to_camera, self.model)
 
     def depth(self, points_world: np.ndarray) -> np.ndarray:
         """Camera-frame depth z_c (...,) of world points (..., 3)."""
