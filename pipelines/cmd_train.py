@@ -1,0 +1,33 @@
+"""``s2c train vqvae|align``: train one stage from a TOML config (``configs/tiny.toml`` ...).
+
+Runs on CPU or CUDA (``--device``), under ``torchrun`` for DDP, and continues an interrupted
+run exactly with ``--resume``. Later stages (teacher, ctmc, surrogate, student) join
+``pipelines.training.experiment.STAGES``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from sketch2colab.pipelines.training.experiment import STAGES, load_experiment, run_stage
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("train", help="train a model stage (vqvae, align) from a TOML config")
+    p.add_argument("stage", choices=sorted(STAGES), help="which stage to train")
+    p.add_argument("--config", required=True, help="TOML config, e.g. configs/tiny.toml")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set vqvae.train.steps=10 (repeatable)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--resume", action="store_true", help="continue from the run's latest checkpoint")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_experiment(args.config, args.overrides)
+    metrics = run_stage(args.stage, config, args.device, args.resume)
+    out_dir = getattr(config, args.stage).train.out_dir
+    print(json.dumps({k: round(v, 4) for k, v in metrics.items()}))
+    print(f"wrote {out_dir}")
+    return 0

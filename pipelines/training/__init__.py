@@ -1,0 +1,1 @@
+"""Training stages and the harness they share (``s2c train <stage>``)."""

@@ -1,0 +1,284 @@
+"""One training loader for every stage: motion shards joined with storyboard shards by clip id.
+
+Items are fixed-length windows of a clip: normalised per-entity features (``models/features``)
+plus the raw fields metrics need and, when a storyboard folder is given, the storyboard
+conditions as arrays (keyposes, resampled trajectories, silhouettes, camera).
+:func:`collate_batch` pads entities to the model's fixed slots (V = H + O, humans first) and
+keyframes to the batch maximum, with masks.
+
+Normalisation uses :class:`FeatureStats` computed on the training windows (the stats travel in
+every checkpoint, so later stages and the frozen decoder normalise identically).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, DistributedSampler
+
+from sketch2colab.datasets.errors import ConfigError, InputFormatError
+from sketch2colab.datasets.motion import MotionClip
+from sketch2colab.datasets.skeleton import TRAJECTORY_JOINTS
+from sketch2colab.models.features import (FeatureStats, human_features, object_features,
+                                          pack_entities)
+from sketch2colab.storyboard.types import Storyboard
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where the shards are and how windows and storyboard arrays are cut.
+
+    Attributes:
+        motion_dir: a motion shard folder (``s2c ingest``).
+        storyboard_dir: a storyboard shard folder (``s2c storyboard``); "" for motion only.
+        window_frames: N, frames per training window.
+        window_stride: frames between window starts (motion-only stages).
+        trajectory_points: P, points each trajectory polyline is resampled to.
+        silhouette_size: side the object silhouettes are resized to, pixels.
+    """
+
+    motion_dir: str = ""
+    storyboard_dir: str = ""
+    window_frames: int = 32
+    window_stride: int = 16
+    trajectory_points: int = 32
+    silhouette_size: int = 32
+
+    def __post_init__(self) -> None:
+        for name in ("window_frames", "window_stride", "trajectory_points", "silhouette_size"):
+            if getattr(self, name) < 2:
+                raise ConfigError(f"data.{name} must be >= 2, got {getattr(self, name)}")
+
+
+def resample_polyline(points: np.ndarray, num: int, reference: np.ndarray | None = None) -> np.ndarray:
+    """Resample a polyline to ``num`` points equally spaced in arc length.
+
+    Args:
+        points: (L, C) vertices, L >= 1.
+        num: output count.
+        reference: optional (L, C') polyline whose arc length parameterises ``points``
+            (the 3D points of a trajectory are spaced by its clean 2D polyline).
+
+    Returns:
+        (num, C) float32.
+    """
+    ref = points if reference is None else reference
+    seg = np.linalg.norm(np.diff(ref, axis=0), axis=-1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if len(points) == 1 or s[-1] <= 1e-9:
+        s = np.linspace(0.0, 1.0, len(points))
+    target = np.linspace(0.0, s[-1], num)
+    return np.stack([np.interp(target, s, points[:, c]) for c in range(points.shape[1])], -1).astype(np.float32)
+
+
+def _resize_masks(masks: np.ndarray, size: int) -> np.ndarray:
+    """(..., Hs, Ws) uint8 -> (..., size, size) float32 in [0, 1] (area resampling)."""
+    import cv2
+
+    flat = masks.reshape(-1, *masks.shape[-2:])
+    out = [cv2.resize(m, (size, size), interpolation=cv2.INTER_AREA) for m in flat]
+    return (np.stack(out) if out else np.zeros((0, size, size))).reshape(*masks.shape[:-2], size, size).astype(np.float32) / 255.0
+
+
+def camera_arrays(sb: Storyboard) -> dict[str, np.ndarray]:
+    """The storyboard camera as arrays: intrinsics (3, 3), world_to_camera (4, 4), orthographic ()."""
+    return {"intrinsics": np.asarray(sb.camera.intrinsics, np.float32),
+            "world_to_camera": np.asarray(sb.camera.world_to_camera, np.float32),
+            "orthographic": np.array(sb.camera.model == "orthographic")}
+
+
+def storyboard_arrays(sb: Storyboard, clip: MotionClip, cfg: DataConfig, max_humans: int) -> dict[str, np.ndarray]:
+    """Storyboard conditions of one clip as arrays (keyframe axis K unpadded).
+
+    Returns:
+        kf_2d (K, H, 22, 2) px, kf_3d (K, H, 22, 3) m, kf_vis (K, H, 22), kf_time (K,) in
+        [0, 1]; tr_2d (S, P, 2) px and tr_3d (S, P, 3) m with tr_mask (S,), S = max_humans *
+        len(TRAJECTORY_JOINTS) slots ordered (human, joint); sil (O, K, s, s) in [0, 1];
+        obj_3d (O, K, 7 + 3 K_o) object pose and anchors at the keyframes; the camera.
+    """
+    p, joints = cfg.trajectory_points, list(TRAJECTORY_JOINTS)
+    slots = max_humans * len(joints)
+    tr_2d, tr_3d = np.zeros((slots, p, 2), np.float32), np.zeros((slots, p, 3), np.float32)
+    tr_mask = np.zeros(slots, bool)
+    for traj in sb.trajectories:
+        if traj.joint not in joints or traj.human >= max_humans or len(traj.clean) == 0:
+            continue
+        slot = traj.human * len(joints) + joints.index(traj.joint)
+        drawn = np.concatenate(traj.strokes) if traj.strokes else traj.clean
+        tr_2d[slot] = resample_polyline(np.asarray(drawn, np.float64), p)
+        tr_3d[slot] = resample_polyline(np.asarray(traj.points_3d, np.float64), p,
+                                        reference=np.asarray(traj.clean, np.float64))
+        tr_mask[slot] = True
+    frames = np.asarray(sb.keyframe_frames, np.int64)
+    obj = object_features(torch.from_numpy(clip.object_poses[:, frames]),
+                          torch.from_numpy(clip.object_anchors[:, frames])).numpy()
+    return {"kf_2d": np.asarray(sb.keyposes_2d, np.float32), "kf_3d": np.asarray(sb.keyposes_3d, np.float32),
+            "kf_vis": np.asarray(sb.keypose_visibility, bool),
+            "kf_time": frames.astype(np.float32) / max(clip.num_frames - 1, 1),
+            "tr_2d": tr_2d, "tr_3d": tr_3d, "tr_mask": tr_mask,
+            "sil": _resize_masks(np.asarray(sb.silhouettes, np.uint8), cfg.silhouette_size),
+            "obj_3d": obj.astype(np.float32), **camera_arrays(sb)}
+
+
+def _raw_features(clip: MotionClip) -> tuple[np.ndarray, np.ndarray]:
+    hum = human_features(torch.from_numpy(clip.positions), torch.from_numpy(clip.rotations_6d), clip.fps)
+    obj = object_features(torch.from_numpy(clip.object_poses), torch.from_numpy(clip.object_anchors))
+    return hum.numpy(), obj.numpy()
+
+
+def compute_feature_stats(clips: Sequence[MotionClip]) -> FeatureStats:
+    """Per-channel mean/std over every frame of ``clips`` (the training split)."""
+    if not clips:
+        raise InputFormatError("no training clips to compute feature statistics from")
+    hum, obj = zip(*(_raw_features(c) for c in clips))
+    return FeatureStats.from_features(np.concatenate([h.reshape(-1, h.shape[-1]) for h in hum]),
+                                      np.concatenate([o.reshape(-1, o.shape[-1]) for o in obj]))
+
+
+class MotionWindowDataset(Dataset):
+    """Fixed-length windows of clips, optionally joined with their storyboards.
+
+    Without storyboards every window ``[s, s + N)`` with s a multiple of ``window_stride``
+    is an item. With storyboards (which describe whole clips) a clip is one item and must
+    have exactly N frames; clips without a storyboard are dropped.
+    """
+
+    def __init__(self, clips: Sequence[MotionClip], stats: FeatureStats, cfg: DataConfig,
+                 max_humans: int, max_objects: int,
+                 storyboards: Mapping[str, Storyboard] | None = None) -> None:
+        self.cfg, self.stats, self.storyboards = cfg, stats, storyboards
+        self.max_humans, self.max_objects = max_humans, max_objects
+        n = cfg.window_frames
+        if storyboards is not None:
+            clips = [c for c in clips if c.clip_id in storyboards and c.num_frames == n]
+        self.clips = list(clips)
+        for c in self.clips:
+            if c.num_humans > max_humans or c.num_objects > max_objects:
+                raise InputFormatError(f"clip {c.clip_id!r} has {c.num_humans} humans / {c.num_objects} "
+                                       f"objects; raise model.max_humans / max_objects")
+        starts = (lambda c: [0]) if storyboards is not None else (
+            lambda c: range(0, c.num_frames - n + 1, cfg.window_stride))
+        self.windows = [(i, s) for i, c in enumerate(self.clips) for s in starts(c)]
+        self._features = [_raw_features(c) for c in self.clips]
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, index: int) -> dict:
+        ci, start = self.windows[index]
+        clip, (hum, obj) = self.clips[ci], self._features[ci]
+        sl = slice(start, start + self.cfg.window_frames)
+        item = {
+            "clip_id": clip.clip_id, "start": start,
+            "human_features": (hum[:, sl] - self.stats.human_mean) / self.stats.human_std,
+            "object_features": (obj[:, sl] - self.stats.object_mean) / self.stats.object_std,
+            "positions": clip.positions[:, sl], "object_poses": clip.object_poses[:, sl],
+            "object_anchors": clip.object_anchors[:, sl],
+        }
+        if self.storyboards is not None:
+            item.update(storyboard_arrays(self.storyboards[clip.clip_id], clip, self.cfg, self.max_humans))
+        return item
+
+
+def _pad_axis(arrays: list[np.ndarray], axis: int, size: int) -> np.ndarray:
+    """Stack arrays after zero-padding ``axis`` to ``size``."""
+    out = []
+    for a in arrays:
+        pad = [(0, 0)] * a.ndim
+        pad[axis] = (0, size - a.shape[axis])
+        out.append(np.pad(a, pad))
+    return np.stack(out)
+
+
+def collate_batch(items: list[dict], max_humans: int, max_objects: int) -> dict:
+    """Stack items, padding entities to the slots and keyframes to the batch maximum.
+
+    Returns tensors: features (B, V, N, D), entity_mask (B, V); positions (B, H, N, 22, 3),
+    object_poses (B, O, N, 7), object_anchors (B, O, N, K_o, 3); with storyboards also
+    kf_* (B, K, H, ...), kf_mask (B, K), tr_* (B, S, ...), sil (B, O, K, s, s), obj_3d
+    (B, O, K, D_o), obj_mask (B, O), intrinsics, world_to_camera, orthographic.
+    """
+    packed = [pack_entities(torch.from_numpy(np.ascontiguousarray(it["human_features"])),
+                            torch.from_numpy(np.ascontiguousarray(it["object_features"])),
+                            max_humans, max_objects) for it in items]
+    batch = {"clip_id": [it["clip_id"] for it in items],
+             "start": torch.tensor([it["start"] for it in items]),
+             "features": torch.stack([f for f, _ in packed]).float(),
+             "entity_mask": torch.stack([m for _, m in packed])}
+    n_anchor = max(it["object_anchors"].shape[2] for it in items)
+    batch["positions"] = torch.from_numpy(_pad_axis([it["positions"] for it in items], 0, max_humans))
+    batch["object_poses"] = torch.from_numpy(_pad_axis([it["object_poses"] for it in items], 0, max_objects))
+    anchors = [np.pad(a, ((0, 0), (0, 0), (0, n_anchor - a.shape[2]), (0, 0))) for a in
+               (it["object_anchors"] for it in items)]
+    batch["object_anchors"] = torch.from_numpy(_pad_axis(anchors, 0, max_objects))
+    if "kf_2d" in items[0]:
+        batch.update(_collate_storyboards(items, max_humans, max_objects))
+    return batch
+
+
+def _collate_storyboards(items: list[dict], max_humans: int, max_objects: int) -> dict:
+    k = max(it["kf_2d"].shape[0] for it in items)
+    out = {}
+    for name in ("kf_2d", "kf_3d", "kf_vis"):
+        padded = [_pad_axis([it[name]], 1, max_humans)[0] for it in items]
+        out[name] = torch.from_numpy(_pad_axis(padded, 0, k))
+    out["kf_time"] = torch.from_numpy(_pad_axis([it["kf_time"] for it in items], 0, k))
+    out["kf_mask"] = torch.stack([torch.arange(k) < it["kf_2d"].shape[0] for it in items])
+    out["kf_human_mask"] = torch.stack([torch.arange(max_humans) < it["kf_2d"].shape[1] for it in items])
+    for name in ("tr_2d", "tr_3d", "tr_mask", "intrinsics", "world_to_camera", "orthographic"):
+        out[name] = torch.from_numpy(np.stack([it[name] for it in items]))
+    for name in ("sil", "obj_3d"):
+        padded = [_pad_axis([it[name]], 1, k)[0] for it in items]
+        out[name] = torch.from_numpy(_pad_axis(padded, 0, max_objects)).float()
+    out["obj_mask"] = torch.stack([torch.arange(max_objects) < it["sil"].shape[0] for it in items])
+    return out
+
+
+class ResumableSampler(DistributedSampler):
+    """DistributedSampler (one replica when not distributed) that can start mid-epoch.
+
+    The order of an epoch depends only on (seed, epoch), so a resumed run that calls
+    ``set_epoch(e)`` and ``set_start(i)`` sees exactly the items an uninterrupted run would.
+    """
+
+    def __init__(self, dataset: Dataset, seed: int, shuffle: bool = True, num_replicas: int = 1,
+                 rank: int = 0, drop_last: bool = False) -> None:
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed,
+                         drop_last=drop_last)
+        self.start = 0
+
+    def set_start(self, start: int) -> None:
+        """Skip the first ``start`` indices of this rank's epoch order (once)."""
+        self.start = start
+
+    def __iter__(self) -> Iterator[int]:
+        indices = list(super().__iter__())[self.start:]
+        self.start = 0
+        return iter(indices)
+
+    def __len__(self) -> int:
+        return self.num_samples - self.start
+
+
+def read_split(cfg: DataConfig, split: str, with_storyboards: bool) -> tuple[list[MotionClip], dict | None]:
+    """Clips of one split from ``cfg.motion_dir`` and, if asked, their storyboards by clip id."""
+    from sketch2colab.datasets.motion_shards import load_motion_folder
+
+    if not cfg.motion_dir:
+        raise ConfigError("data.motion_dir is not set; pass --set data.motion_dir=MOTION_DIR")
+    if not Path(cfg.motion_dir).is_dir():
+        raise InputFormatError(f"{cfg.motion_dir}: motion folder not found; run `s2c ingest` first")
+    clips = list(load_motion_folder(cfg.motion_dir, split))
+    if not with_storyboards:
+        return clips, None
+    if not cfg.storyboard_dir:
+        raise ConfigError("data.storyboard_dir is not set; pass --set data.storyboard_dir=SB_DIR")
+    if not Path(cfg.storyboard_dir).is_dir():
+        raise InputFormatError(f"{cfg.storyboard_dir}: storyboard folder not found; run `s2c storyboard` first")
+    from sketch2colab.storyboard.shards import load_storyboard_folder
+
+    return clips, {sb.clip_id: sb for sb in load_storyboard_folder(cfg.storyboard_dir, split)}

@@ -1,0 +1,358 @@
+"""The training harness every stage reuses: optimiser, EMA, warm-up, AMP, DDP, checkpoints, resume.
+
+A stage (``stage_vqvae.py``, ``stage_align.py``, later teacher/student...) supplies
+:class:`Stage`'s four parts — ``build_loader``, ``train_step``, ``evaluate``,
+``save_checkpoint`` — plus ``build_model``; :func:`fit` runs the loop.
+
+Resume is exact: a checkpoint holds the model, EMA, optimiser and scheduler states, the step,
+and the torch RNG states (the codebook library draws from torch's global generator for
+k-means init and dead-code replacement, so the harness seeds and restores it); the data
+order depends only on (seed, epoch) (:class:`~.data.ResumableSampler`), so the continued
+steps see the same batches and produce the same losses as an uninterrupted run.
+
+Layout of ``out_dir``::
+
+    metrics.csv                       step, split, name, value (one row per scalar)
+    events/                           TensorBoard events (when tensorboard is installed)
+    checkpoints/step-000100/          model.safetensors, ema.safetensors, state.pt,
+                                      config.json (+ whatever the stage adds)
+    latest.json                       {"step": 100, "checkpoint": "checkpoints/step-000100"}
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import os
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Protocol
+
+import torch
+import torch.distributed as dist
+from safetensors.torch import load_file, save_file
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+from sketch2colab.datasets.errors import ConfigError, InputFormatError
+from sketch2colab.datasets.shard_folder import atomic_write_json
+from sketch2colab.pipelines.training.data import ResumableSampler
+
+LATEST = "latest.json"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation and bookkeeping of one training stage (Supp. S4.2 values in paper.toml)."""
+
+    out_dir: str = "runs/tiny/stage"
+    steps: int = 200
+    batch_size: int = 16
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    betas: tuple[float, float] = (0.9, 0.99)
+    warmup_steps: int = 20
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    log_every: int = 10
+    eval_every: int = 100
+    checkpoint_every: int = 100
+    seed: int = 0
+    amp: bool = True
+    num_workers: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "log_every", "eval_every", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0 or self.weight_decay < 0 or self.warmup_steps < 0 or self.grad_clip < 0:
+            raise ConfigError(f"train: need lr > 0, weight_decay/warmup_steps/grad_clip >= 0; got "
+                              f"{self.lr}, {self.weight_decay}, {self.warmup_steps}, {self.grad_clip}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ConfigError(f"train.ema_decay must be in [0, 1) (0 disables EMA), got {self.ema_decay}")
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+
+
+class Stage(Protocol):
+    """What a training stage provides to :func:`fit`."""
+
+    name: str
+    train: TrainConfig
+
+    def build_model(self) -> nn.Module: ...
+
+    def build_loader(self, split: str, rank: int = 0, world: int = 1) -> DataLoader: ...
+
+    def train_step(self, model: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]: ...
+
+    def evaluate(self, model: nn.Module, loader: DataLoader) -> dict[str, float]: ...
+
+    def save_checkpoint(self, model: nn.Module, folder: Path) -> None: ...
+
+
+class ModelEMA:
+    """Exponential moving average of float parameters; buffers (e.g. EMA codebooks) are copied.
+
+    The effective decay warms up as min(decay, (1 + k) / (10 + k)) after k updates, so short
+    runs are not dominated by the initial weights.
+    """
+
+    def __init__(self, model: nn.Module, decay: float) -> None:
+        self.decay, self.updates = decay, 0
+        self.module = copy.deepcopy(model).eval()
+        for p in self.module.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        self.updates += 1
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        for e, p in zip(self.module.parameters(), model.parameters()):
+            e.lerp_(p.detach(), 1.0 - d)
+        for e, b in zip(self.module.buffers(), model.buffers()):
+            e.copy_(b)
+
+
+def _dist_info() -> tuple[int, int]:
+    """(rank, world size) from torchrun's environment; initialises the process group."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() and os.environ.get("S2C_DEVICE", "cpu") == "cuda" else "gloo"
+        dist.init_process_group(backend)
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def _state_dict(module: nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().contiguous().clone().cpu() for k, v in module.state_dict().items()}
+
+
+def _rng_state(device: torch.device) -> dict[str, torch.Tensor]:
+    state = {"cpu": torch.get_rng_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def save_training_state(folder: Path, stage: Stage, model: nn.Module, ema: ModelEMA | None,
+                        optimizer: torch.optim.Optimizer, scheduler: Any, step: int,
+                        device: torch.device) -> None:
+    """Write one checkpoint folder (rank 0 only) and point ``latest.json`` at it."""
+    tmp = folder.with_name(folder.name + ".tmp")
+    tmp.mkdir(parents=True, exist_ok=True)
+    save_file(_state_dict(model), str(tmp / "model.safetensors"))
+    if ema is not None:
+        save_file(_state_dict(ema.module), str(tmp / "ema.safetensors"))
+    torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": step,
+                "ema_updates": ema.updates if ema else 0, "rng": _rng_state(device)}, tmp / "state.pt")
+    stage.save_checkpoint(ema.module if ema is not None else model, tmp)
+    if folder.exists():
+        import shutil
+        shutil.rmtree(folder)
+    tmp.rename(folder)
+    atomic_write_json(folder.parent.parent / LATEST,
+                      {"step": step, "checkpoint": str(folder.relative_to(folder.parent.parent))})
+
+
+def latest_checkpoint(out_dir: Path) -> Path | None:
+    """The folder ``latest.json`` points at, or None when there is none."""
+    path = Path(out_dir) / LATEST
+    if not path.is_file():
+        return None
+    return Path(out_dir) / json.loads(path.read_text())["checkpoint"]
+
+
+def load_training_state(folder: Path, model: nn.Module, ema: ModelEMA | None,
+                        optimizer: torch.optim.Optimizer, scheduler: Any, device: torch.device) -> int:
+    """Restore a checkpoint written by :func:`save_training_state`; returns its step."""
+    try:
+        model.load_state_dict(load_file(str(folder / "model.safetensors"), device=str(device)))
+        state = torch.load(folder / "state.pt", map_location="cpu", weights_only=True)
+        if ema is not None:
+            ema.module.load_state_dict(load_file(str(folder / "ema.safetensors"), device=str(device)))
+            ema.updates = int(state["ema_updates"])
+    except (OSError, RuntimeError, KeyError) as err:
+        raise InputFormatError(f"{folder}: unreadable checkpoint ({err}); delete it to start over") from None
+    optimizer.load_state_dict(state["optimizer"])
+    scheduler.load_state_dict(state["scheduler"])
+    torch.set_rng_state(state["rng"]["cpu"])
+    if device.type == "cuda" and "cuda" in state["rng"]:
+        torch.cuda.set_rng_state(state["rng"]["cuda"], device)
+    return int(state["step"])
+
+
+class MetricLog:
+    """metrics.csv (long format) and, when available, TensorBoard events; rank 0 only."""
+
+    def __init__(self, out_dir: Path, keep_until: int, enabled: bool) -> None:
+        self.enabled, self.path = enabled, out_dir / "metrics.csv"
+        self.writer = None
+        if not enabled:
+            return
+        out_dir.mkdir(parents=True, exist_ok=True)
+        rows = []
+        if self.path.is_file():  # drop rows logged after the checkpoint we resume from
+            with self.path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= keep_until]
+        with self.path.open("w", newline="") as f:
+            w = csv.DictWriter(f, ["step", "split", "name", "value"])
+            w.writeheader()
+            w.writerows(rows)
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+            self.writer = SummaryWriter(str(out_dir / "events"))
+        except ImportError:
+            self.writer = None
+
+    def log(self, step: int, split: str, values: dict[str, float]) -> None:
+        if not self.enabled:
+            return
+        with self.path.open("a", newline="") as f:
+            w = csv.writer(f)
+            for name, value in values.items():
+                w.writerow([step, split, name, repr(float(value))])
+        if self.writer is not None:
+            for name, value in values.items():
+                self.writer.add_scalar(f"{split}/{name}", float(value), step)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def resolve_device(name: str) -> torch.device:
+    """``cpu`` or ``cuda`` (the local rank's GPU under torchrun); a clear error without CUDA."""
+    if name not in ("cpu", "cuda"):
+        raise ConfigError(f"--device must be cpu or cuda, got {name!r}")
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError("--device cuda: no CUDA device is available; use --device cpu")
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return torch.device("cpu")
+
+
+def _autocast(device: torch.device, enabled: bool):
+    if device.type == "cuda" and enabled:
+        return torch.autocast("cuda", dtype=torch.bfloat16)
+    return nullcontext()
+
+
+def _optimizer(model: nn.Module, cfg: TrainConfig) -> tuple[torch.optim.Optimizer, Any]:
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
+    warm = max(cfg.warmup_steps, 1)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warm))
+    return opt, sched
+
+
+def fit(stage: Stage, device_name: str = "cpu", resume: bool = False) -> dict[str, float]:
+    """Train ``stage`` for ``stage.train.steps`` steps; returns the last evaluation's metrics."""
+    cfg, out_dir = stage.train, Path(stage.train.out_dir)
+    rank, world = _dist_info()
+    device = resolve_device(device_name)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    torch.manual_seed(cfg.seed)
+    model = stage.build_model().to(device)
+    ema = ModelEMA(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
+    optimizer, scheduler = _optimizer(model, cfg)
+    step = 0
+    found = latest_checkpoint(out_dir) if resume else None
+    if resume and found is None and rank == 0:
+        print(f"no checkpoint in {out_dir}; starting from step 0")
+    if found is not None:
+        step = load_training_state(found, model, ema, optimizer, scheduler, device)
+    elif not resume and (out_dir / LATEST).exists():
+        raise ConfigError(f"{out_dir} already holds a run; pass --resume to continue it or choose "
+                          f"another train.out_dir")
+    train_loader = stage.build_loader("train", rank, world)
+    val_loader = stage.build_loader("val") if rank == 0 else None
+    net = nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    log = MetricLog(out_dir, step, enabled=rank == 0)
+    metrics = _loop(stage, net, model, ema, optimizer, scheduler, train_loader, val_loader, log,
+                    step, device, rank, world)
+    log.close()
+    if world > 1:
+        dist.barrier()
+    return metrics
+
+
+def _loop(stage: Stage, net: nn.Module, model: nn.Module, ema: ModelEMA | None, optimizer, scheduler,
+          train_loader: DataLoader, val_loader: DataLoader | None, log: MetricLog, step: int,
+          device: torch.device, rank: int, world: int) -> dict[str, float]:
+    cfg = stage.train
+    per_epoch = len(train_loader)
+    if per_epoch == 0:
+        raise InputFormatError(f"stage {stage.name}: the training split has no items")
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"train {stage.name}", disable=None if rank == 0 else True)
+    metrics: dict[str, float] = {}
+    tick, ticks = time.perf_counter(), 0
+    while step < cfg.steps:
+        epoch, offset = divmod(step, per_epoch)
+        train_loader.sampler.set_epoch(epoch)
+        train_loader.sampler.set_start(offset * cfg.batch_size)
+        for batch in train_loader:
+            net.train()
+            with _autocast(device, cfg.amp):
+                loss, parts = stage.train_step(net, _to_device(batch, device))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                parts["grad_norm"] = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+            optimizer.step()
+            scheduler.step()
+            if ema is not None:
+                ema.update(model)
+            step, ticks = step + 1, ticks + 1
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                rate = ticks / max(time.perf_counter() - tick, 1e-9)
+                log.log(step, "train", {"loss": float(loss.detach()), "lr": scheduler.get_last_lr()[0], **parts})
+                bar.set_postfix(loss=f"{float(loss.detach()):.4f}", steps_per_s=f"{rate:.2f}")
+                tick, ticks = time.perf_counter(), 0
+            bar.update(1)
+            metrics = _periodic(stage, model, ema, optimizer, scheduler, val_loader, log, step, device,
+                                rank, world) or metrics
+            if step >= cfg.steps:
+                break
+    bar.close()
+    return metrics
+
+
+def _periodic(stage: Stage, model, ema, optimizer, scheduler, val_loader, log: MetricLog, step: int,
+              device: torch.device, rank: int, world: int) -> dict[str, float] | None:
+    cfg, out_dir = stage.train, Path(stage.train.out_dir)
+    last = step >= cfg.steps
+    metrics = None
+    if rank == 0 and (step % cfg.eval_every == 0 or last) and val_loader is not None and len(val_loader):
+        evaluated = ema.module if ema is not None else model
+        evaluated.eval()
+        with torch.no_grad(), _autocast(device, cfg.amp):
+            metrics = stage.evaluate(evaluated, val_loader)
+        log.log(step, "val", metrics)
+    if step % cfg.checkpoint_every == 0 or last:
+        if rank == 0:
+            save_training_state(out_dir / "checkpoints" / f"step-{step:06d}", stage, model, ema,
+                                optimizer, scheduler, step, device)
+        if world > 1:
+            dist.barrier()
+    return metrics
+
+
+def make_loader(dataset: Dataset, cfg: TrainConfig, collate: Callable[[list], dict], shuffle: bool,
+                rank: int = 0, world: int = 1) -> DataLoader:
+    """A DataLoader over a :class:`ResumableSampler` (shuffled by (seed, epoch) when ``shuffle``).
+
+    Incomplete last batches are dropped when shuffling and a full batch exists. The loader's
+    own generator keeps DataLoader bookkeeping off torch's global RNG, which resume restores.
+    """
+    sampler = ResumableSampler(dataset, seed=cfg.seed, shuffle=shuffle, num_replicas=world, rank=rank)
+    return DataLoader(dataset, batch_size=cfg.batch_size, sampler=sampler, collate_fn=collate,
+                      num_workers=cfg.num_workers, drop_last=shuffle and sampler.num_samples >= cfg.batch_size,
+                      generator=torch.Generator().manual_seed(cfg.seed))
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}

@@ -1,0 +1,119 @@
+"""models/align.py: InfoNCE, unprojection, the encoders, lift, f_γ, L_lat (S34), E_lat (S35)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from factories import make_clip, make_storyboard
+from sketch2colab.models.align import (AlignConfig, StoryboardAligner, camera_rays, condition_masks,
+                                       info_nce, latent_energy, latent_loss, unproject_rays)
+from sketch2colab.pipelines.training.data import (DataConfig, MotionWindowDataset, collate_batch,
+                                                  compute_feature_stats, resample_polyline)
+from sketch2colab.pipelines.training.stage_align import retrieval_topk
+from sketch2colab.storyboard.camera import project_points, project_points_orthographic
+
+CFG = AlignConfig(width=16, embed_dim=8, layers=1, heads=2, trajectory_points=8, silhouette_size=16)
+DATA = DataConfig(window_frames=16, trajectory_points=8, silhouette_size=16)
+
+
+def _batch(n=3):
+    clips = [make_clip(num_frames=16, seed=i, clip_id=f"c{i}") for i in range(n)]
+    sbs = {c.clip_id: make_storyboard(c, seed=i) for i, c in enumerate(clips)}
+    ds = MotionWindowDataset(clips, compute_feature_stats(clips), DATA, 2, 1, storyboards=sbs)
+    return collate_batch([ds[i] for i in range(len(ds))], 2, 1)
+
+
+def test_info_nce_hand_case():
+    a = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+    b = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+    tau = 0.5
+    # logits = I / tau; each row: -log(e^{2} / (e^{2} + e^{0}))
+    expected = -math.log(math.exp(2.0) / (math.exp(2.0) + 1.0))
+    assert float(info_nce(a, b, tau)) == pytest.approx(expected, rel=1e-6)
+    masked = info_nce(torch.randn(3, 2), torch.randn(3, 2), 0.07, torch.tensor([True, False, False]))
+    assert float(masked) == 0.0  # one row: no negatives, no loss
+
+
+@pytest.mark.parametrize("ortho", [False, True])
+def test_unproject_inverts_projection(ortho):
+    torch.manual_seed(0)
+    sb = make_storyboard(make_clip(num_frames=8))
+    k = torch.tensor(sb.camera.intrinsics, dtype=torch.float64)[None]
+    e = torch.tensor(sb.camera.world_to_camera, dtype=torch.float64)[None]
+    pts = torch.randn(1, 5, 3, dtype=torch.float64) * 0.5 + torch.tensor([0.3, 1.0, 0.0])
+    proj = project_points_orthographic if ortho else project_points
+    uv = proj(pts, k, e)
+    depth = (pts @ e[0, :3, :3].T + e[0, :3, 3])[..., 2]
+    back = unproject_rays(camera_rays(uv, k), depth, e, torch.tensor([ortho]))
+    torch.testing.assert_close(back, pts)
+
+
+def test_resample_polyline_hand_case():
+    line = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]])
+    np.testing.assert_allclose(resample_polyline(line, 4)[:, 0], [0.0, 1.0, 2.0, 3.0])
+    pts3 = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    # parameterised by the reference's arc length: the midpoint falls at 1.5 / 3 of it
+    np.testing.assert_allclose(resample_polyline(pts3, 3, reference=line)[1, 0], 1.25)
+
+
+def test_aligner_shapes_and_masks():
+    torch.manual_seed(0)
+    batch = _batch()
+    model = StoryboardAligner(CFG, latent_dim=4)
+    s2, s3 = model.encode_2d(batch), model.encode_3d(batch)
+    for y in ("kf", "tr", "o"):
+        assert s2[y].shape == s3[y].shape == (3, 8)
+        torch.testing.assert_close(s2[y].norm(dim=-1), torch.ones(3))
+    assert s2["kf_3d"].shape == batch["kf_3d"].shape == (3, 3, 2, 22, 3)
+    assert s2["tr_3d"].shape == batch["tr_3d"].shape == (3, 12, 8, 3)
+    f = model.project_latent(torch.randn(3, 4, 3, 4), torch.tensor([[True, True, False]] * 3))
+    assert f.shape == (3, 8)
+    assert all(m.all() for m in condition_masks(batch).values())
+
+
+def test_latent_energy_and_loss_hand_case():
+    f = torch.tensor([[1.0, 0.0]])
+    s = {"kf": torch.tensor([[0.0, 1.0]]), "tr": torch.tensor([[1.0, 0.0]]), "o": torch.tensor([[0.0, 0.0]])}
+    # Eq. (S35): 2 + 0 + 1
+    assert latent_energy(f, s).tolist() == [3.0]
+    masks = {y: torch.tensor([True]) for y in s}
+    # Eq. (S34) with a batch of one: InfoNCE is 0, so L_lat is the sum of squared errors
+    assert float(latent_loss(f, s, masks)) == pytest.approx(3.0)
+    f2 = torch.tensor([[1.0, 0.0]], requires_grad=True)
+    s3 = {y: v.clone().requires_grad_(True) for y, v in s.items()}
+    latent_loss(f2, s3, masks).backward()
+    assert s3["kf"].grad is None or float(s3["kf"].grad.abs().sum()) == 0.0  # sg[.] on the MSE
+
+
+def test_retrieval_topk_hand_case():
+    q = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    k = torch.tensor([[1.0, 0.0], [1.0, 0.1], [0.0, 1.0]])
+    out = retrieval_topk(q, k, torch.ones(3, dtype=torch.bool), ks=(1, 2))
+    # query 0 -> key 0 best; query 1 -> key 2 best (own key 1 ranks 2nd); query 2 -> key 1 best...
+    assert out["top1"] == pytest.approx(1 / 3) and out["top2"] == pytest.approx(2 / 3)
+
+
+def test_alignment_training_reduces_loss():
+    torch.manual_seed(0)
+    batch = _batch(4)
+    model = StoryboardAligner(CFG)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    history = []
+    for _ in range(25):
+        s2, s3 = model.encode_2d(batch), model.encode_3d(batch)
+        loss = sum(info_nce(s2[y], s3[y]) for y in ("kf", "tr", "o"))
+        loss = loss + (s2["kf_3d"] - batch["kf_3d"]).pow(2).mean() + (s2["tr_3d"] - batch["tr_3d"]).pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        history.append(float(loss.detach()))
+    assert np.mean(history[-3:]) < 0.7 * np.mean(history[:3])
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="temperature"):
+        AlignConfig(temperature=0.0)
+    with pytest.raises(ValueError, match="silhouette_size"):
+        AlignConfig(silhouette_size=10)
