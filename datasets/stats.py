@@ -57,8 +57,9 @@ def _samples(batch: dict) -> dict[str, np.ndarray]:
     }
     poses = np.asarray(batch["object_poses"], np.float64)  # (B, O, N, 7)
     anchors = np.asarray(batch["object_anchors"], np.float64)  # (B, O, N, K, 3)
-    out["object_poses"] = poses.reshape(-1, 7)
-    out["object_anchors"] = anchors.reshape(-1, *anchors.shape[-2:])
+    if poses.size:  # person-only datasets (InterHuman) have O = 0: no object channels
+        out["object_poses"] = poses.reshape(-1, 7)
+        out["object_anchors"] = anchors.reshape(-1, *anchors.shape[-2:])
     return out
 
 

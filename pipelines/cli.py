@@ -13,10 +13,10 @@ from importlib.metadata import PackageNotFoundError, version
 from typing import Sequence
 
 from sketch2colab.datasets.errors import S2CError
-from sketch2colab.pipelines import cmd_synth, cmd_ingest, cmd_storyboard, cmd_render, cmd_info, cmd_train
+from sketch2colab.pipelines import cmd_synth, cmd_ingest, cmd_storyboard, cmd_render, cmd_info, cmd_train, cmd_demo
 
 # The sub-command modules, in the order `s2c --help` lists them.
-COMMAND_MODULES = (cmd_synth, cmd_ingest, cmd_storyboard, cmd_render, cmd_info, cmd_train)
+COMMAND_MODULES = (cmd_synth, cmd_ingest, cmd_storyboard, cmd_render, cmd_info, cmd_train, cmd_demo)
 
 
 def package_version() -> str:

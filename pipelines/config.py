@@ -6,6 +6,10 @@ applies ``--set a.b=value`` overrides. Values are parsed as TOML literals (``3e-
 ``true``, ``[1, 2]``, ``"x"``), falling back to a plain string. Unknown keys raise
 :class:`ConfigError` listing the valid ones; each dataclass validates itself in
 ``__post_init__``.
+
+The repository's ``configs/`` folder installs as the data package ``sketch2colab.configs``,
+so a bare name (``tiny``, ``paper.toml``) that is not a file on disk resolves to the bundled
+copy (:func:`resolve_config_path`) — ``s2c train vqvae --config tiny`` works from any folder.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import typing
+from importlib import resources
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
@@ -71,13 +76,29 @@ def _build(cls: type, values: dict, where: str) -> Any:
         raise ConfigError(f"{where or 'config'}: {err}") from None
 
 
+def bundled_configs() -> list[str]:
+    """Names of the configs shipped in ``sketch2colab.configs`` (``configs/`` in the repo)."""
+    return sorted(p.name[:-5] for p in resources.files("sketch2colab.configs").iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """``path`` if it is a file, else the bundled config of that name (``tiny``, ``paper.toml``)."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    name = path.name[:-5] if path.name.endswith(".toml") else path.name
+    if path.parent == Path(".") and name in bundled_configs():
+        with resources.as_file(resources.files("sketch2colab.configs") / f"{name}.toml") as found:
+            return Path(found)
+    raise ConfigError(f"{path}: config file not found (bundled configs: {', '.join(bundled_configs())})")
+
+
 def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] = ()) -> T:
     """Build the frozen dataclass ``cls`` from a TOML file and ``key=value`` overrides."""
     tree: dict = {}
     if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"{path}: config file not found")
+        path = resolve_config_path(path)
         try:
             tree = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as err:

@@ -1,0 +1,126 @@
+"""``s2c demo``: the whole chain on the built-in data with the tiny config, in one folder.
+
+Runs, through the same code paths as the individual commands (each step is printed as the
+``s2c`` command it runs, so a user can repeat or vary any step by hand)::
+
+    synth (CORE4D + InterHuman formats) -> ingest both -> storyboard (CORE4D clips)
+      -> render one strip -> train vqvae (a few steps) -> train align (a few steps)
+
+Re-running with the same ``--out`` resumes: finished stages are reused, training continues
+from its checkpoints (``--resume``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shlex
+import time
+from pathlib import Path
+from typing import Callable
+
+from sketch2colab.datasets.errors import S2CError
+from sketch2colab.pipelines.config import resolve_config_path
+from sketch2colab.pipelines.training.experiment import load_experiment
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("demo", help="run the whole chain on the built-in data (tiny config)",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for every stage's output")
+    p.add_argument("--clips", type=int, default=12, help="generated sequences per format (default 12)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", default="tiny", help="training config (default: the bundled tiny)")
+    p.add_argument("--vqvae-steps", type=int, default=150, help="VQ-VAE training steps (default 150)")
+    p.add_argument("--align-steps", type=int, default=60, help="alignment training steps (default 60)")
+    p.add_argument("--workers", type=int, default=1, help="storyboard worker processes")
+    p.set_defaults(func=run)
+
+
+def _plan(args: argparse.Namespace, out: Path, config_path: Path) -> list[tuple[str, list[str]]]:
+    """The demo's steps as (title, s2c argv) pairs."""
+    if min(args.clips, args.vqvae_steps, args.align_steps, args.workers) < 1:
+        raise S2CError("--clips, --vqvae-steps, --align-steps and --workers must be >= 1")
+    frames = load_experiment(config_path).data.window_frames  # storyboard clips = training windows
+    raw, motion, sb, runs = out / "raw", out / "motion", out / "storyboard", out / "runs"
+    data = [f"data.motion_dir={motion / 'core4d'}", f"data.storyboard_dir={sb / 'core4d'}"]
+
+    def train(stage: str, steps: int, extra: list[str]) -> list[str]:
+        run_dir = runs / stage
+        every = max(1, steps // 3)
+        sets = data + extra + [f"{stage}.train.out_dir={run_dir}", f"{stage}.train.steps={steps}",
+                               f"{stage}.train.eval_every={steps}", f"{stage}.train.log_every={every}",
+                               f"{stage}.train.checkpoint_every={steps}"]
+        argv = ["train", stage, "--config", str(config_path)]
+        for item in sets:
+            argv += ["--set", item]
+        return argv + (["--resume"] if (run_dir / "latest.json").exists() else [])
+
+    plan: list[tuple[str, list[str] | Callable[[], list[str]]]] = [
+        ("generate the built-in dataset in CORE4D and InterHuman formats",
+         ["synth", "--out", str(raw), "--clips", str(args.clips), "--seed", str(args.seed),
+          "--format", "both"])]
+    for source in ("core4d", "interhuman"):
+        plan.append((f"ingest the {source} folder into motion shards",
+                     ["ingest", "--source", source, "--root", str(raw / source),
+                      "--out", str(motion / source), "--clip-frames", str(frames),
+                      "--stride", str(frames // 2), "--seed", str(args.seed)]))
+    plan += [
+        ("synthesize storyboards for the CORE4D clips",
+         ["storyboard", "--motion", str(motion / "core4d"), "--out", str(sb / "core4d"),
+          "--workers", str(args.workers), "--seed", str(args.seed)]),
+        ("render one storyboard strip",  # argv needs a clip id, known once storyboards exist
+         lambda: ["render", "--storyboard", str(sb / "core4d"), "--clip", _first_clip(sb / "core4d"),
+                  "--out", str(out / "strip.png")]),
+        ("train the hierarchical VQ-VAE", train("vqvae", args.vqvae_steps, [])),
+        ("train the 2D/3D alignment encoders",
+         train("align", args.align_steps, [f"align.vqvae_checkpoint={runs / 'vqvae'}"])),
+    ]
+    return plan
+
+
+def _first_clip(sb_dir: Path) -> str:
+    """A clip id of the storyboard folder (the first row of the first shard, train first)."""
+    from sketch2colab.storyboard.shards import load_storyboard_folder
+
+    for board in load_storyboard_folder(sb_dir):
+        return board.clip_id
+    raise S2CError(f"{sb_dir}: no storyboards were written; see {sb_dir / 'meta' / 'skipped.json'}")
+
+
+def final_val_metrics(run_dir: Path) -> dict[str, float]:
+    """The val scalars logged at the last evaluated step of a run (from its metrics.csv)."""
+    path = run_dir / "metrics.csv"
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as handle:
+        rows = [r for r in csv.DictReader(handle) if r.get("split") == "val"]
+    if not rows:
+        return {}
+    last = max(int(r["step"]) for r in rows)
+    return {r["name"]: round(float(r["value"]), 4) for r in rows if int(r["step"]) == last}
+
+
+def run(args: argparse.Namespace) -> int:
+    from sketch2colab.pipelines.cli import main as s2c
+
+    out = Path(args.out)
+    plan = _plan(args, out, resolve_config_path(args.config))
+    started = time.perf_counter()
+    for index, (title, argv) in enumerate(plan, 1):
+        argv = argv() if callable(argv) else argv
+        print(f"\n[{index}/{len(plan)}] {title}\n$ s2c {shlex.join(argv)}", flush=True)
+        status = s2c(argv)
+        if status:
+            return status
+    print(f"\ndemo finished in {time.perf_counter() - started:.0f} s; outputs in {out}:")
+    for name, what in (("raw", "generated raw datasets (CORE4D-Real and InterHuman layouts)"),
+                       ("motion", "motion shard folders, one per source (s2c info DIR)"),
+                       ("storyboard", "storyboard shard folder of the CORE4D clips"),
+                       ("strip.png", "one rendered storyboard strip"),
+                       ("runs", "checkpoints, metrics.csv and resolved configs of both stages")):
+        print(f"  {out / name}: {what}")
+    for stage in ("vqvae", "align"):
+        print(f"  {stage} val figures: {json.dumps(final_val_metrics(out / 'runs' / stage))}")
+    return 0

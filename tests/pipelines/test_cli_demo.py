@@ -1,0 +1,57 @@
+"""`s2c demo` end to end on tiny settings: every stage runs and leaves its outputs."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from sketch2colab.datasets import load_motion_folder
+from sketch2colab.pipelines.cli import main
+from sketch2colab.pipelines.cmd_demo import final_val_metrics
+from sketch2colab.storyboard import load_storyboard_folder
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    argv = ["demo", "--out", str(out), "--clips", "12", "--vqvae-steps", "4", "--align-steps", "3"]
+    return out, argv, main(argv)
+
+
+def test_demo_runs_every_stage(demo, capsys):
+    out, _, status = demo
+    assert status == 0
+    motion = list(load_motion_folder(out / "motion" / "core4d"))
+    people = list(load_motion_folder(out / "motion" / "interhuman"))
+    boards = list(load_storyboard_folder(out / "storyboard" / "core4d"))
+    assert motion and people and len(boards) == len(motion)
+    assert {b.clip_id for b in boards} == {c.clip_id for c in motion}
+    assert all(c.object_poses.shape[0] == 1 for c in motion)
+    assert all(c.object_poses.shape[0] == 0 for c in people)
+    png = (out / "strip.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    for stage in ("vqvae", "align"):
+        latest = json.loads((out / "runs" / stage / "latest.json").read_text())
+        assert latest["step"] == {"vqvae": 4, "align": 3}[stage]
+        figures = final_val_metrics(out / "runs" / stage)
+        assert figures and all(np.isfinite(v) for v in figures.values())
+    assert "mpjpe_mm" in final_val_metrics(out / "runs" / "vqvae")
+
+
+def test_demo_rerun_resumes_without_redoing_work(demo, capsys):
+    out, argv, _ = demo
+    before = {p: p.read_bytes() for p in (out / "motion").rglob("*.parquet")}
+    rows = (out / "runs" / "vqvae" / "metrics.csv").read_text()
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "already complete" in printed  # ingest reused its shards
+    assert {p: p.read_bytes() for p in (out / "motion").rglob("*.parquet")} == before
+    assert (out / "runs" / "vqvae" / "metrics.csv").read_text() == rows  # no extra steps trained
+
+
+def test_demo_bad_options_exit_2(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--vqvae-steps", "0"]) == 2
+    assert "must be >= 1" in capsys.readouterr().err
