@@ -11,6 +11,11 @@ Readers:
     :func:`load_motion_folder`   clips as :class:`MotionClip` (the public API)
     :func:`iter_motion_batches`  a fast path: one dict of stacked torch tensors per row group
     :func:`load_motion_objects`  the object table (see ``object_table.py``)
+
+All of them decode a row group once into :class:`DecodedTable`: each tensor column's flat
+values and row offsets as zero-copy numpy views of Arrow's buffers, and every row's shape
+from the integer columns (checked against the value counts, vectorised); rows are then
+views (clips) or one copy each (tensors). ``benchmarks/shard_read.py`` measures it.
 """
 
 from __future__ import annotations
@@ -109,10 +114,16 @@ def open_motion_shard(path: Path) -> pq.ParquetFile:
     except (pa.ArrowInvalid, OSError) as err:
         raise InputFormatError(f"{path}: unreadable Parquet file ({err}); delete it and "
                                f"re-run the stage that wrote it") from None
-    missing = [n for n in MOTION_SCHEMA.names if n not in pf.schema_arrow.names]
+    schema = pf.schema_arrow
+    missing = [n for n in MOTION_SCHEMA.names if n not in schema.names]
     if missing:
         raise InputFormatError(f"{path}: not a motion shard, missing columns {missing}; "
                                f"re-run `s2c ingest`")
+    for name in TENSOR_SHAPES:
+        found = schema.field(name).type
+        if not pa.types.is_list(found) or found.value_type != pa.float32():
+            raise InputFormatError(f"{path}: column {name} is {found}, a motion shard stores "
+                                   f"list<float>; re-run `s2c ingest`")
     return pf
 
 
@@ -125,46 +136,109 @@ def read_row_group(pf: pq.ParquetFile, index: int, path: Path) -> pa.Table:
                                f"delete it and re-run the stage that wrote it") from None
 
 
-def _flat_values(column: pa.ChunkedArray) -> tuple[np.ndarray, np.ndarray]:
-    """A list<float32> column -> (all values (V,) float32, row offsets (R + 1,))."""
-    chunk = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
-    offsets = chunk.offsets.to_numpy()
-    values = chunk.values.to_numpy(zero_copy_only=False)
-    return values[offsets[0]:offsets[-1]], offsets - offsets[0]
+class DecodedTable:
+    """A motion table's tensor columns as flat numpy views plus per-row shapes (no copies).
+
+    Attributes:
+        num_rows: R.
+        values: tensor column -> all its values (V,) float32, read-only, backed by Arrow.
+        offsets: tensor column -> (R + 1,) int64 row boundaries into ``values``.
+        shapes: tensor column -> (R, ndim) int64 per-row shapes (:data:`TENSOR_SHAPES`).
+        meta: string columns and ``object_names`` -> Python lists of length R.
+        fps, start_frame: (R,) numpy arrays.
+
+    Raises (on construction):
+        InputFormatError: a row's value count does not match its shape columns (the
+            message names ``path``, the row and the column).
+    """
+
+    def __init__(self, table: pa.Table, path: Path | str = "<table>") -> None:
+        self.num_rows = table.num_rows
+        dims = {n: table.column(n).to_numpy().astype(np.int64) for n in DIM_COLUMNS}
+        self.values: dict[str, np.ndarray] = {}
+        self.offsets: dict[str, np.ndarray] = {}
+        self.shapes: dict[str, np.ndarray] = {}
+        for name, spec in TENSOR_SHAPES.items():
+            values, offsets = _list_values(table.column(name))
+            shapes = np.stack([dims[d] if isinstance(d, str) else np.full(self.num_rows, d)
+                               for d in spec], axis=1).reshape(self.num_rows, len(spec))
+            sizes, need = np.diff(offsets), shapes.prod(axis=1)
+            if np.any(sizes != need):
+                r = int(np.flatnonzero(sizes != need)[0])
+                raise InputFormatError(f"{path}: row {r} column {name} has {sizes[r]} values, "
+                                       f"shape {tuple(int(d) for d in shapes[r])} needs "
+                                       f"{need[r]}")
+            self.values[name], self.offsets[name], self.shapes[name] = values, offsets, shapes
+        self.meta = {n: table.column(n).to_pylist() for n in (*STRING_COLUMNS, "object_names")}
+        self.fps = table.column("fps").to_numpy()
+        self.start_frame = table.column("start_frame").to_numpy()
+
+    def row(self, name: str, r: int) -> np.ndarray:
+        """Row ``r`` of tensor column ``name``, reshaped; a read-only view."""
+        offsets = self.offsets[name]
+        return self.values[name][offsets[r]:offsets[r + 1]].reshape(self.shapes[name][r])
+
+    def rows(self, name: str, rows: slice) -> np.ndarray:
+        """Rows ``rows`` of one shape, stacked (B, *shape); a read-only view."""
+        offsets = self.offsets[name]
+        flat = self.values[name][offsets[rows.start]:offsets[rows.stop]]
+        return flat.reshape(rows.stop - rows.start, *self.shapes[name][rows.start])
+
+    def uniform_runs(self) -> list[slice]:
+        """Maximal runs of consecutive rows whose tensors all have the same shapes."""
+        if self.num_rows == 0:
+            return []
+        shapes = np.concatenate(list(self.shapes.values()), axis=1)  # (R, sum of ndims)
+        change = np.flatnonzero(np.any(shapes[1:] != shapes[:-1], axis=1)) + 1
+        bounds = [0, *change.tolist(), self.num_rows]
+        return [slice(a, b) for a, b in zip(bounds, bounds[1:])]
+
+    def item(self, r: int) -> dict[str, object]:
+        """Row ``r`` as the torch ``Dataset`` item (``torch_dataset.py``): fresh tensors."""
+        item: dict[str, object] = {
+            name: torch.from_numpy(self.row(name, r).copy()) for name in TENSOR_SHAPES}
+        item.update({n: v[r] for n, v in self.meta.items()})
+        item["object_names"] = list(item["object_names"])
+        item["fps"] = torch.tensor(self.fps[r])
+        item["start_frame"] = torch.tensor(int(self.start_frame[r]))
+        return item
 
 
-def _row_shapes(table: pa.Table) -> dict[str, list[tuple[int, ...]]]:
-    dims = {n: table.column(n).to_numpy() for n in DIM_COLUMNS}
-    return {name: [tuple(int(dims[d][r]) if isinstance(d, str) else d for d in spec)
-                   for r in range(table.num_rows)]
-            for name, spec in TENSOR_SHAPES.items()}
+def _list_values(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, np.ndarray]:
+    """A list<float32> column -> (child values (V,) float32, absolute offsets (R + 1,)).
+
+    Zero-copy for a single chunk (what reading one row group gives); several chunks are
+    combined first (one copy).
+    """
+    if isinstance(column, pa.ChunkedArray):
+        column = column.chunk(0) if column.num_chunks == 1 else column.combine_chunks()
+    values = column.values.to_numpy(zero_copy_only=False)
+    return values, column.offsets.to_numpy().astype(np.int64)
 
 
 def table_to_clips(table: pa.Table, path: Path | str = "<table>") -> Iterator[MotionClip]:
-    """Rows of a motion table -> validated :class:`MotionClip` s."""
-    shapes = _row_shapes(table)
-    tensors: dict[str, list[np.ndarray]] = {}
-    for name in TENSOR_SHAPES:
-        values, offsets = _flat_values(table.column(name))
-        rows = []
-        for r, shape in enumerate(shapes[name]):
-            row = values[offsets[r]:offsets[r + 1]]
-            if row.size != int(np.prod(shape)):
-                raise InputFormatError(f"{path}: row {r} column {name} has {row.size} values, "
-                                       f"shape {shape} needs {int(np.prod(shape))}")
-            rows.append(row.reshape(shape))
-        tensors[name] = rows
-    meta = {n: table.column(n).to_pylist() for n in
-            (*STRING_COLUMNS, "fps", "start_frame", "object_names")}
-    for r in range(table.num_rows):
-        yield MotionClip(
-            clip_id=meta["clip_id"][r], source_id=meta["source_id"][r],
-            positions=tensors["positions"][r], rotations_6d=tensors["rotations_6d"][r],
-            fps=float(meta["fps"][r]), object_poses=tensors["object_poses"][r],
-            object_anchors=tensors["object_anchors"][r],
-            object_names=tuple(meta["object_names"][r]), split=meta["split"][r],
-            action=meta["action"][r], text=meta["text"][r], dataset=meta["dataset"][r],
-            start_frame=int(meta["start_frame"][r]))
+    """Rows of a motion table -> validated :class:`MotionClip` s (arrays are read-only views).
+
+    Raises:
+        InputFormatError: a row's sizes or content (NaN/inf, shapes, split, ...) are bad;
+            the message names ``path`` and the row.
+    """
+    decoded = DecodedTable(table, path)
+    meta = decoded.meta
+    for r in range(decoded.num_rows):
+        try:
+            clip = MotionClip(
+                clip_id=meta["clip_id"][r], source_id=meta["source_id"][r],
+                positions=decoded.row("positions", r),
+                rotations_6d=decoded.row("rotations_6d", r), fps=float(decoded.fps[r]),
+                object_poses=decoded.row("object_poses", r),
+                object_anchors=decoded.row("object_anchors", r),
+                object_names=tuple(meta["object_names"][r]), split=meta["split"][r],
+                action=meta["action"][r], text=meta["text"][r], dataset=meta["dataset"][r],
+                start_frame=int(decoded.start_frame[r]))
+        except InputFormatError as err:
+            raise InputFormatError(f"{path}: row {r}: {err}") from None
+        yield clip
 
 
 def motion_shard_paths(path: Path, split: str | None = None) -> list[Path]:
@@ -194,41 +268,24 @@ def load_motion_folder(path: str | Path, split: str | None = None) -> Iterator[M
     for shard in motion_shard_paths(Path(path), split):
         pf = open_motion_shard(shard)
         for g in range(pf.num_row_groups):
-            yield from table_to_clips(read_row_group(pf, g, shard), shard)
+            yield from table_to_clips(read_row_group(pf, g, shard), f"{shard} row group {g}")
 
 
-def _stack_rows(values: np.ndarray, offsets: np.ndarray, shapes: list[tuple[int, ...]],
-                rows: slice) -> torch.Tensor:
-    """Rows with one common shape -> a (B, *shape) writable tensor, one copy."""
-    flat = values[offsets[rows.start]:offsets[rows.stop]]
-    return torch.from_numpy(flat.reshape(rows.stop - rows.start, *shapes[rows.start]).copy())
-
-
-def _uniform_runs(shapes: dict[str, list[tuple[int, ...]]], num_rows: int) -> list[slice]:
-    """Maximal runs of consecutive rows whose tensors all have the same shapes."""
-    keys = [tuple(shapes[n][r] for n in TENSOR_SHAPES) for r in range(num_rows)]
-    starts = [r for r in range(num_rows) if r == 0 or keys[r] != keys[r - 1]]
-    return [slice(s, e) for s, e in zip(starts, starts[1:] + [num_rows])]
-
-
-def table_to_batches(table: pa.Table) -> Iterator[dict[str, object]]:
+def table_to_batches(table: pa.Table, path: Path | str = "<table>") -> Iterator[dict[str, object]]:
     """A motion table -> dicts of stacked tensors, one per run of equally shaped rows.
 
     Each dict has the tensor columns as float32 tensors with a leading batch axis B
     (``positions`` (B, H, N, 22, 3), ...), ``fps`` and ``start_frame`` tensors (B,), and
-    the string columns and ``object_names`` as Python lists of length B.
+    the string columns and ``object_names`` as Python lists of length B. Tensors are
+    writable copies (one copy out of Arrow's buffers).
     """
-    shapes = _row_shapes(table)
-    flats = {name: _flat_values(table.column(name)) for name in TENSOR_SHAPES}
-    meta = {n: table.column(n).to_pylist() for n in (*STRING_COLUMNS, "object_names")}
-    fps = table.column("fps").to_numpy()
-    start = table.column("start_frame").to_numpy()
-    for rows in _uniform_runs(shapes, table.num_rows):
+    decoded = DecodedTable(table, path)
+    for rows in decoded.uniform_runs():
         batch: dict[str, object] = {
-            name: _stack_rows(*flats[name], shapes[name], rows) for name in TENSOR_SHAPES}
-        batch.update({n: v[rows] for n, v in meta.items()})
-        batch["fps"] = torch.from_numpy(fps[rows].copy())
-        batch["start_frame"] = torch.from_numpy(start[rows].astype(np.int64))
+            name: torch.from_numpy(decoded.rows(name, rows).copy()) for name in TENSOR_SHAPES}
+        batch.update({n: v[rows] for n, v in decoded.meta.items()})
+        batch["fps"] = torch.from_numpy(decoded.fps[rows].copy())
+        batch["start_frame"] = torch.from_numpy(decoded.start_frame[rows].astype(np.int64))
         yield batch
 
 
@@ -237,7 +294,7 @@ def iter_shard_batches(shards: list[Path]) -> Iterator[dict[str, object]]:
     for shard in shards:
         pf = open_motion_shard(shard)
         for g in range(pf.num_row_groups):
-            yield from table_to_batches(read_row_group(pf, g, shard))
+            yield from table_to_batches(read_row_group(pf, g, shard), f"{shard} row group {g}")
 
 
 def iter_motion_batches(path: str | Path, split: str | None = None) -> Iterator[dict[str, object]]:

@@ -11,10 +11,15 @@ atomic writes, and the tensor-column convention below. Each folder kind declares
 schema once, in its own module, with :func:`tensor_field`.
 
 Tensor columns: an array of per-row shape (d0, d1, ...) is stored as a flat
-``list<float32>`` (row-major), with the symbolic shape, unit and frame in the field's
-metadata (``shape``, ``unit``, ``frame``, ``doc``); the concrete dimensions come from the
-row's integer columns named in the shape (e.g. ``num_humans``, ``num_frames``). Plain
-pyarrow, pandas, polars and DuckDB read it; nothing is pickled.
+``list<float32>`` (row-major) whose items are declared non-null, with the symbolic shape,
+unit and frame in the field's metadata (``shape``, ``unit``, ``frame``, ``doc``); the
+concrete dimensions come from the row's integer columns named in the shape (e.g.
+``num_humans``, ``num_frames``). Plain pyarrow, pandas, polars and DuckDB read it; nothing
+is pickled. Two choices keep decoding fast (``benchmarks/shard_read.py``): non-null items
+spare Parquet a definition level per value, and tensor columns are written without
+dictionary encoding (float data does not repeat; the writer would build a dictionary,
+give up and fall back, leaving files larger and slower to decode). Files written before
+items were declared non-null read the same (readers use the values and offsets only).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
+import secrets
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -40,6 +45,8 @@ SKIPPED_PATH = "meta/skipped.json"
 SHARD_TEMPLATE = "data/{split}/shard-{index:05d}.parquet"
 
 # Format version per folder kind; bump on any schema change and add a migration note here.
+# Not a bump: tensor-column items became non-null (list<float not null>) within 1.0; files
+# of either form read identically with this code and with the code before the change.
 FORMAT_VERSIONS: dict[str, str] = {"motion": "1.0", "storyboard": "1.0", "generated": "1.0"}
 UPGRADE_HINT = "re-run the stage that wrote it with this version of sketch2colab"
 
@@ -67,10 +74,15 @@ class FolderInfo:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file and a rename (never half-written)."""
+    """Write ``data`` to ``path`` via a temporary file and a rename (never half-written).
+
+    The file gets the usual permissions (0o666 less the umask), not ``mkstemp``'s 0o600, so
+    a shard folder written by one user stays readable by the others who share it.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = str(path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -85,11 +97,16 @@ def atomic_write_json(path: Path, obj: Any) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
+def _dictionary_columns(schema: pa.Schema) -> list[str]:
+    """Top-level flat columns (strings, numbers): the ones worth dictionary encoding."""
+    return [f.name for f in schema if not pa.types.is_nested(f.type)]
+
+
 def atomic_write_table(table: pa.Table, path: Path, row_group_size: int | None = None) -> None:
     """Write a Parquet file atomically. Output bytes depend only on the table's contents."""
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, row_group_size=row_group_size, compression="zstd",
-                   write_statistics=True)
+                   use_dictionary=_dictionary_columns(table.schema), write_statistics=True)
     atomic_write_bytes(path, sink.getvalue().to_pybytes())
 
 
@@ -116,6 +133,8 @@ def read_info(folder: Path, kind: str) -> FolderInfo:
         info = FolderInfo(**raw)
     except (json.JSONDecodeError, TypeError) as err:
         raise InputFormatError(f"{path}: not a valid info.json ({err})") from None
+    except InputFormatError as err:  # FolderInfo's own checks (an unknown kind)
+        raise InputFormatError(f"{path}: {err}") from None
     if info.kind != kind:
         raise InputFormatError(f"{folder}: is a {info.kind!r} shard folder, expected {kind!r}")
     expected = FORMAT_VERSIONS[kind]
@@ -154,21 +173,26 @@ def iter_folder_tables(folder: Path, kind: str, split: str | None = None,
         yield read_parquet(path, columns)
 
 
+def tensor_type(dtype: pa.DataType = pa.float32()) -> pa.DataType:
+    """The Arrow type of a tensor column: a list of non-null ``dtype`` items."""
+    return pa.list_(pa.field("item", dtype, nullable=False))
+
+
 def tensor_field(name: str, shape: str, unit: str = "", frame: str = "", doc: str = "",
                  dtype: pa.DataType = pa.float32()) -> pa.Field:
     """A flat tensor column with its symbolic shape, unit and frame in the metadata."""
     meta = {"shape": shape, "unit": unit, "frame": frame, "doc": doc}
-    return pa.field(name, pa.list_(dtype), nullable=False,
+    return pa.field(name, tensor_type(dtype), nullable=False,
                     metadata={k: v for k, v in meta.items() if v})
 
 
 def tensor_column(arrays: list[np.ndarray], dtype: np.dtype = np.float32) -> pa.Array:
-    """Per-row arrays -> one flat ``list<dtype>`` column (row-major)."""
+    """Per-row arrays -> one flat ``list<dtype>`` column (row-major, non-null items)."""
     flat = [np.ascontiguousarray(a, dtype=dtype).reshape(-1) for a in arrays]
     offsets = np.zeros(len(flat) + 1, np.int32)
     np.cumsum([len(f) for f in flat], out=offsets[1:])
-    values = np.concatenate(flat) if flat else np.zeros(0, dtype)
-    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values))
+    values = pa.array(np.concatenate(flat) if flat else np.zeros(0, dtype))
+    return pa.ListArray.from_arrays(pa.array(offsets), values, type=tensor_type(values.type))
 
 
 def column_arrays(column: pa.ChunkedArray | pa.Array, shapes: list[tuple[int, ...]],

@@ -107,10 +107,14 @@ def load_motion_stats(folder: str | Path) -> dict[str, tuple[np.ndarray, np.ndar
     path = Path(folder) / STATS_PATH
     try:
         raw = json.loads(path.read_text())
-        channels = raw["channels"]
+        stats = {k: (np.asarray(v["mean"], np.float32), np.asarray(v["std"], np.float32))
+                 for k, v in raw["channels"].items() if v.get("count")}
+        bad = [k for k, (mean, std) in stats.items() if mean.shape != std.shape]
+        if bad:
+            raise ValueError(f"mean and std shapes differ for {bad}")
     except FileNotFoundError:
         raise InputFormatError(f"{path}: missing; re-run `s2c ingest` for this folder") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise InputFormatError(f"{path}: not a valid stats.json ({err}); re-run `s2c ingest`") from None
-    return {k: (np.asarray(v["mean"], np.float32), np.asarray(v["std"], np.float32))
-            for k, v in channels.items() if v.get("count")}
+    except (ValueError, KeyError, TypeError, AttributeError) as err:  # JSONDecodeError too
+        raise InputFormatError(f"{path}: not a valid stats.json ({type(err).__name__}: {err}); "
+                               f"re-run `s2c ingest`") from None
+    return stats

@@ -3,8 +3,11 @@
 The index (shard file, row group, row) is built at construction from the Parquet footers
 only. Files are opened lazily, per process: the open-file cache is dropped when the dataset
 is pickled into a worker and re-created there (keyed by process id, so a forked worker never
-reuses its parent's handles). The last decoded row group of each file is cached, so reading
-in stored order (or with a sampler that keeps row groups together) decodes each group once.
+reuses its parent's handles). The last decoded row group of each file is cached as read-only
+views of Arrow's buffers (``motion_shards.DecodedTable``), so reading in stored order (or
+with a sampler that keeps row groups together) decodes each group once; each item's tensors
+are fresh copies made from those views (one copy per item, nothing a caller does to an item
+can reach the cache).
 
 An item is a dict of tensors and metadata of one clip::
 
@@ -26,12 +29,11 @@ import os
 from pathlib import Path
 
 import pyarrow.parquet as pq
-import torch
 from torch.utils.data import Dataset
 
 from sketch2colab.datasets.errors import InputFormatError
-from sketch2colab.datasets.motion_shards import (motion_shard_paths, open_motion_shard,
-                                                 read_row_group, table_to_batches)
+from sketch2colab.datasets.motion_shards import (DecodedTable, motion_shard_paths,
+                                                 open_motion_shard, read_row_group)
 
 
 class MotionShardDataset(Dataset):
@@ -60,7 +62,7 @@ class MotionShardDataset(Dataset):
                                    f"check the folder or run `s2c ingest`")
         self._pid: int | None = None
         self._files: dict[int, pq.ParquetFile] = {}
-        self._groups: dict[int, tuple[int, list[dict]]] = {}
+        self._groups: dict[int, tuple[int, DecodedTable]] = {}
 
     def __len__(self) -> int:
         return len(self._index)
@@ -77,24 +79,15 @@ class MotionShardDataset(Dataset):
             self._files[shard] = open_motion_shard(self.shards[shard])
         return self._files[shard]
 
-    def _row_group(self, shard: int, group: int) -> list[dict]:
+    def _row_group(self, shard: int, group: int) -> DecodedTable:
         pf = self._file(shard)
         cached = self._groups.get(shard)
         if cached is None or cached[0] != group:
-            table = read_row_group(pf, group, self.shards[shard])
-            items = [_unbatch(b, i) for b in table_to_batches(table)
-                     for i in range(len(b["clip_id"]))]
-            self._groups[shard] = cached = (group, items)
+            path = self.shards[shard]
+            table = read_row_group(pf, group, path)
+            self._groups[shard] = cached = (group, DecodedTable(table, f"{path} row group {group}"))
         return cached[1]
 
     def __getitem__(self, index: int) -> dict:
         shard, group, row = self._index[index]
-        item = self._row_group(shard, group)[row]
-        # Copies, so a caller editing an item in place cannot corrupt the row-group cache.
-        return {k: v.clone() if isinstance(v, torch.Tensor) else
-                list(v) if isinstance(v, list) else v for k, v in item.items()}
-
-
-def _unbatch(batch: dict, i: int) -> dict:
-    """Row ``i`` of a stacked batch of ``table_to_batches``."""
-    return {key: value[i] for key, value in batch.items()}
+        return self._row_group(shard, group).item(row)

@@ -31,6 +31,8 @@ def read_raw_info(folder: Path) -> FolderInfo:
         return FolderInfo(**json.loads(path.read_text()))
     except (json.JSONDecodeError, TypeError) as err:
         raise InputFormatError(f"{path}: not a valid info.json ({err})") from None
+    except InputFormatError as err:  # FolderInfo's own checks (an unknown kind)
+        raise InputFormatError(f"{path}: {err}") from None
 
 
 def shard_rows(folder: Path) -> dict[str, tuple[int, int]]:

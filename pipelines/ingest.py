@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Callable
 
 from sketch2colab.datasets.canonicalize import canonicalize_start, floor_clip
-from sketch2colab.datasets.errors import ConfigError, InputFormatError, S2CError
+from sketch2colab.datasets.errors import ConfigError, FormatVersionError, InputFormatError, S2CError
 from sketch2colab.datasets.motion import SPLITS, MotionClip, ObjectAsset
 from sketch2colab.datasets.motion_shards import KIND, iter_shard_batches, write_motion_shard
 from sketch2colab.datasets.object_table import build_object_record, write_object_table
@@ -163,11 +163,32 @@ def _run_fingerprint(source: SequenceSource, ids: list[str], config: IngestConfi
 
 
 def _check_out_dir(out: Path, fingerprint: str) -> bool:
-    """True if ``out`` already holds this very ingest, finished; raise if another one."""
+    """True if ``out`` already holds this very ingest, finished; raise if another one.
+
+    Raises:
+        ConfigError: ``out`` holds another ingest (config or input), or another folder kind.
+        FormatVersionError: ``out`` holds motion shards of another format version.
+        InputFormatError: its ``info.json`` or progress marker is unreadable.
+    """
     for marker in (out / INFO_PATH, out / RUN_MARKER):
         if marker.is_file():
-            raw = json.loads(marker.read_text())
-            found = raw.get("extra", raw).get("run_fingerprint")
+            try:
+                raw = json.loads(marker.read_text())
+                if not isinstance(raw, dict):
+                    raise ValueError(f"expected a JSON object, got {type(raw).__name__}")
+            except (OSError, UnicodeDecodeError, ValueError) as err:
+                raise InputFormatError(f"{marker}: unreadable ({err}); delete {out} and "
+                                       f"re-run") from None
+            if marker.name == "info.json" and raw.get("kind", KIND) != KIND:
+                raise ConfigError(f"{out}: is a {raw.get('kind')!r} shard folder, not motion "
+                                  f"shards; choose another --out")
+            version = raw.get("format_version", FORMAT_VERSIONS[KIND])
+            if marker.name == "info.json" and version != FORMAT_VERSIONS[KIND]:
+                raise FormatVersionError(f"{out}: holds motion shards of format version "
+                                         f"{version}, this sketch2colab writes "
+                                         f"{FORMAT_VERSIONS[KIND]}; delete it or choose "
+                                         f"another --out")
+            found = (raw.get("extra") or raw).get("run_fingerprint")
             if found != fingerprint:
                 raise ConfigError(f"{out}: holds an ingest with another config or input "
                                   f"({marker.name}); choose another --out or delete it")

@@ -9,7 +9,13 @@ Person-only scenes (InterHuman): ``approach``, ``handshake``, ``pass_by``.
 Rules every script keeps (checked by the tests): an object moves only while someone's hands
 are fully on it (weight 1), and the holders' pelvis paths follow it rigidly then (their
 pose relative to the object is constant); when nobody holds it the object rests on the floor
-(lowest vertex at y = 0). Each script draws its parameters from the generator it is given.
+(lowest vertex at y = 0). The first rule holds on the frame grid, not only in continuous
+time: the moment a grip completes is snapped to the first frame at or after it
+(:func:`_on_frame`), so the frame before an object first moves already has the grip at
+weight 1 (otherwise the lift would start between a frame with weight < 1 and the next).
+Every scene lasts ``MIN_DURATION``-``MAX_DURATION`` s: the random ranges below are chosen so
+the longest draw stays under ``MAX_DURATION`` (sums are in the comments). Each script draws
+its parameters from the generator it is given.
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ from sketch2colab.datasets.synth.paths import (compose_planar, heading_towards, 
 
 WALK_SPEED = 0.7    # m/s, mean walking speed of approaches
 CARRY_SPEED = 0.5   # m/s, mean speed while carrying
-MIN_DURATION = 8.0  # s; every scene lasts 8-12 s so ingest gets a 120-frame window
+MIN_DURATION = 8.0   # s; every scene lasts 8-12 s so ingest gets a 120-frame window
+MAX_DURATION = 12.0  # s; longest draw of each scene, see the sums in the scene builders
 
 
 @dataclass(frozen=True)
@@ -89,6 +96,11 @@ def _times(end: float, fps: float) -> np.ndarray:
     return np.arange(int(round(max(end, MIN_DURATION) * fps))) / fps
 
 
+def _on_frame(t: float, fps: float) -> float:
+    """The time of the first frame at or after ``t`` (frame k is at ``k / fps``, as in _times)."""
+    return float(np.ceil(t * fps - 1e-9)) / fps
+
+
 def _root_path(times, keys, follow=None) -> np.ndarray:
     """Pelvis path from planar keys ``(t, pose)``, overridden while following an object.
 
@@ -138,21 +150,23 @@ def _shapes(rng: np.random.Generator) -> tuple[BodyShape, BodyShape]:
 
 def _two_carrier_scene(rng, asset, fps, carry: bool):
     """``carry`` (lift, move together, put down) or ``lift`` (raise, hold, put down)."""
+    # Longest draw (carry): 0.3 + 2.6 + 1.1 + 1/15 + 1.3 + 1.4 / 0.5 + 1.3 + 0.9 + 1.5 = 11.87 s;
+    # lift: the same with at most 2.0 s of holding up instead of 2.8 s of carrying.
     ends = grip_frames(asset)
-    arrive = 0.3 + rng.uniform(2.0, 3.0)
-    reach = (arrive + 0.2, arrive + 1.1)
+    arrive = 0.3 + rng.uniform(2.0, 2.6)
+    reach = (arrive + 0.2, _on_frame(arrive + 1.1, fps))
     height = rng.uniform(0.85, 1.0) if carry else rng.uniform(1.0, 1.25)
     lift = height - floor_height(asset)
-    up = reach[1] + rng.uniform(1.0, 1.4)
+    up = reach[1] + rng.uniform(1.0, 1.3)
     yaw0 = rng.uniform(-np.pi, np.pi)
     if carry:
-        distance, angle = rng.uniform(1.0, 1.6), rng.uniform(-np.pi, np.pi)
+        distance, angle = rng.uniform(0.9, 1.4), rng.uniform(-np.pi, np.pi)
         move_end = up + distance / CARRY_SPEED
         x, z = distance * np.sin(angle), distance * np.cos(angle)
         turn = rng.uniform(-0.5, 0.5)
     else:
         move_end, x, z, turn = up + rng.uniform(1.0, 2.0), 0.0, 0.0, 0.0
-    down = move_end + rng.uniform(1.0, 1.4)
+    down = move_end + rng.uniform(1.0, 1.3)
     release = (down + 0.1, down + 0.9)
     keys = [(0.0, 0.0, 0.0, yaw0, 0.0), (reach[1], 0.0, 0.0, yaw0, 0.0), (up, 0.0, 0.0, yaw0, lift),
             (move_end, x, z, yaw0 + turn, lift), (down, x, z, yaw0 + turn, 0.0)]
@@ -167,19 +181,21 @@ def _two_carrier_scene(rng, asset, fps, carry: bool):
 
 def _handoff_scene(rng, asset, fps):
     """A carries two-handed towards B; B takes it one-handed and carries it away."""
+    # Longest draw: 0.3 + 2.4 + 1.1 + 1/15 + 1.0 + 1.1 / 0.5 + 1.0 + 1.0 + 0.2 + 0.8 / 0.4 + 0.6
+    # = 11.87 s.
     ends = grip_frames(asset)
     arrive = 0.3 + rng.uniform(1.8, 2.4)
-    reach_a = (arrive + 0.2, arrive + 1.1)
+    reach_a = (arrive + 0.2, _on_frame(arrive + 1.1, fps))
     up = reach_a[1] + 1.0
     yaw0 = rng.uniform(-np.pi, np.pi)
     forward = -ends[0].outward  # canonical direction A walks in
-    d1 = rng.uniform(0.8, 1.2)
+    d1 = rng.uniform(0.8, 1.1)
     p1 = d1 * (yaw_rotation(yaw0) @ forward)[[0, 2]]
     at_b = up + d1 / CARRY_SPEED
     reach_b = (at_b + 0.1, at_b + 1.0)
     release_a = (reach_b[1] + 0.3, reach_b[1] + 1.0)
     angle = yaw0 + rng.uniform(-0.6, 0.6)
-    d2 = rng.uniform(0.6, 0.9)
+    d2 = rng.uniform(0.6, 0.8)
     p2 = p1 + d2 * (yaw_rotation(angle) @ forward)[[0, 2]]
     end = release_a[1] + 0.2 + d2 / (0.8 * CARRY_SPEED)
     lift = rng.uniform(0.85, 1.0) - floor_height(asset)
@@ -198,12 +214,13 @@ def _handoff_scene(rng, asset, fps):
 
 def _place_scene(rng, asset, fps):
     """A carries the object a short way and sets it down; B then grips it where it stands."""
+    # Longest draw: 0.3 + 2.4 + 1.1 + 1/15 + 1.0 + 1.2 / 0.5 + 1.0 + 0.8 + 1.2 + 1.5 = 11.77 s.
     ends = grip_frames(asset)
-    arrive = 0.3 + rng.uniform(1.8, 2.6)
-    reach = (arrive + 0.2, arrive + 1.1)
+    arrive = 0.3 + rng.uniform(1.8, 2.4)
+    reach = (arrive + 0.2, _on_frame(arrive + 1.1, fps))
     up = reach[1] + 1.0
     yaw0 = rng.uniform(-np.pi, np.pi)
-    distance = rng.uniform(0.8, 1.4)
+    distance = rng.uniform(0.8, 1.2)
     xz = distance * (yaw_rotation(yaw0) @ -ends[0].outward)[[0, 2]]
     move_end = up + distance / CARRY_SPEED
     down = move_end + 1.0

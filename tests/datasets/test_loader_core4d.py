@@ -169,6 +169,7 @@ def test_scan_rejections_are_recorded(root, breaker, reason):
     source = Core4DSource(root)
     skips = _skip_reasons(source)
     assert SEQ in skips and reason in skips[SEQ], skips
+    assert "\n" not in skips[SEQ]
     assert {s.path for s in source.scan_skips() if s.source_id == SEQ} == {
         str(_motions(root) / SEQ)}
     assert SEQ not in source.sequence_ids()
@@ -219,13 +220,17 @@ def test_bad_person_content_raises_naming_the_file(root, change, message):
     source = Core4DSource(root)
     with pytest.raises(InputFormatError, match=message) as info:
         source.load_sequence(SEQ)
-    assert "person1_poses.npz" in str(info.value)
+    assert "person1_poses.npz" in str(info.value) and "\n" not in str(info.value)
 
 
 def test_corrupt_and_malformed_npz(root):
     write_core4d_root(root, sequence_ids=(SEQ,))
     path = _person(root)
     path.write_bytes(b"PK\x03\x04 definitely not a zip archive")
+    with pytest.raises(InputFormatError, match="person1_poses.npz: cannot read") as info:
+        load_person_motion(path)
+    assert "\n" not in str(info.value)
+    path.write_bytes(b"")
     with pytest.raises(InputFormatError, match="person1_poses.npz: cannot read"):
         load_person_motion(path)
     np.savez(path, poses=np.zeros(3))

@@ -145,7 +145,7 @@ def test_bad_processed_motion(tmp_path, change, message):
     _save(path, change(np.load(path)))
     with pytest.raises(InputFormatError, match=message) as info:
         InterHumanSource(tmp_path).load_sequence("1")
-    assert "person1/1.npy" in str(info.value)
+    assert "person1/1.npy" in str(info.value) and "\n" not in str(info.value)
 
 
 def test_corrupt_files(tmp_path):

@@ -21,6 +21,7 @@ from sketch2colab.datasets.motion_shards import (MOTION_SCHEMA, iter_motion_batc
 from sketch2colab.datasets.object_table import (build_object_record, decimate_mesh,
                                                 mesh_sdf_grid, read_object_table,
                                                 write_object_table)
+from sketch2colab.datasets.torch_dataset import MotionShardDataset
 from sketch2colab.datasets.shard_folder import (FORMAT_VERSIONS, OBJECTS_PATH, FolderInfo,
                                                 shard_path, write_info)
 
@@ -194,3 +195,109 @@ def test_object_table_round_trip(tmp_path):
     with pytest.raises(InputFormatError, match="objects.parquet: missing"):
         load_motion_objects(tmp_path)
     assert json.loads((tmp_path / "meta/info.json").read_text())["kind"] == "motion"
+
+
+# --- bad shard content, legacy files, writer settings ----------------------------------------
+
+def _rewrite_shard(path, change):
+    """Rewrite a shard file with ``change(table) -> table`` applied (plain pyarrow writer)."""
+    pq.write_table(change(pq.read_table(path)), path)
+
+
+def _set_column(table, name, array):
+    idx = table.schema.get_field_index(name)
+    return table.set_column(idx, table.schema.field(idx).with_type(array.type), array)
+
+
+def _one_line_error(call, match):
+    with pytest.raises(InputFormatError, match=match) as err:
+        call()
+    assert "\n" not in str(err.value)
+    return str(err.value)
+
+
+def test_nan_in_a_shard_row_names_file_row_and_field(tmp_path):
+    folder = _folder(tmp_path, {"train": _clips()})
+    path = shard_path(folder, "train", 0)
+
+    def poison(table):
+        pos = table.column("positions").combine_chunks()
+        values = pos.values.to_numpy().copy()
+        values[pos.offsets.to_numpy()[1] + 4] = np.inf  # row 1 ("b")
+        return _set_column(table, "positions", pa.ListArray.from_arrays(
+            pos.offsets, pa.array(values), type=pos.type))
+
+    _rewrite_shard(path, poison)
+    message = _one_line_error(lambda: list(load_motion_folder(folder)),
+                              "row group 0: row 1: clip 'b': positions contains NaN or inf")
+    assert message.startswith(str(path))
+
+
+def test_row_sizes_that_disagree_with_the_shape_columns(tmp_path):
+    folder = _folder(tmp_path, {"train": _clips()})
+    path = shard_path(folder, "train", 0)
+    _rewrite_shard(path, lambda t: _set_column(t, "num_frames", pa.array([16, 15, 9], pa.int32())))
+    want = (r"row group 0: row 1 column positions has 2112 values, "
+            r"shape \(2, 15, 22, 3\) needs 1980")
+    for read in (lambda: list(load_motion_folder(folder)),
+                 lambda: list(iter_motion_batches(folder)),
+                 lambda: MotionShardDataset(folder)[1]):
+        assert _one_line_error(read, want).startswith(str(path))
+
+
+def test_foreign_tensor_column_type(tmp_path):
+    folder = _folder(tmp_path, {"train": _clips()})
+    path = shard_path(folder, "train", 0)
+    _rewrite_shard(path, lambda t: _set_column(
+        t, "rotations_6d", t.column("rotations_6d").cast(pa.list_(pa.float64()))))
+    _one_line_error(lambda: list(load_motion_folder(folder)),
+                    r"column rotations_6d is list<\w+: double>, a motion shard stores list<float>")
+
+
+def test_other_version_refused_by_every_reader(tmp_path):
+    folder = _folder(tmp_path, {"train": _clips()}, version="2.0")
+    for read in (lambda: MotionShardDataset(folder), lambda: list(iter_motion_batches(folder)),
+                 lambda: load_motion_objects(folder)):
+        with pytest.raises(FormatVersionError, match=r"format version 2\.0.*re-run"):
+            read()
+
+
+def test_corrupt_object_table(tmp_path):
+    folder = _folder(tmp_path, {"train": _clips()})
+    (folder / OBJECTS_PATH).write_bytes(b"PAR1 not really parquet PAR1")
+    assert "objects.parquet: unreadable Parquet file" in _one_line_error(
+        lambda: load_motion_objects(folder), "unreadable")
+
+
+def test_legacy_nullable_item_dictionary_files_read_the_same(tmp_path):
+    """Shards written before tensor items were declared non-null (and dictionary-encoded)."""
+    clips = _clips()
+    new = _folder(tmp_path / "new", {"train": clips})
+    old = _folder(tmp_path / "old", {"train": clips})
+    path = shard_path(old, "train", 0)
+    table = pq.read_table(path)
+    for name in ARRAYS:
+        table = _set_column(table, name, table.column(name).cast(pa.list_(pa.float32())))
+    pq.write_table(table, path, row_group_size=2, use_dictionary=True)
+    assert pq.read_schema(path).field("positions").type.value_field.nullable
+    for want, got in zip(load_motion_folder(new), load_motion_folder(old)):
+        for name in ARRAYS:
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+    new_items, old_items = MotionShardDataset(new), MotionShardDataset(old)
+    for i in range(3):
+        for name in ARRAYS:
+            assert torch.equal(new_items[i][name], old_items[i][name])
+
+
+def test_tensor_columns_are_non_null_and_not_dictionary_encoded(tmp_path):
+    """The two writer choices that make decoding fast (shard_folder.py docstring)."""
+    folder = _folder(tmp_path, {"train": _clips()})
+    meta = pq.ParquetFile(shard_path(folder, "train", 0)).metadata
+    schema = meta.schema.to_arrow_schema()
+    for name in ARRAYS:
+        assert not schema.field(name).type.value_field.nullable
+    encodings = {meta.row_group(0).column(i).path_in_schema.split(".")[0]:
+                 meta.row_group(0).column(i).encodings for i in range(meta.num_columns)}
+    for name in ARRAYS:
+        assert not any("DICTIONARY" in e for e in encodings[name]), encodings[name]
+    assert any("DICTIONARY" in e for e in encodings["split"])  # strings still are

@@ -1,6 +1,9 @@
 """datasets/shard_folder.py: info.json versioning, atomic writes, tensor columns."""
 
 import json
+import os
+import stat
+from dataclasses import asdict
 
 import numpy as np
 import pyarrow as pa
@@ -83,3 +86,30 @@ def test_clip_seed_is_stable_and_distinct():
     assert sf.clip_seed(0, "a") == int.from_bytes(
         __import__("hashlib").sha256(b"0:a").digest()[:8], "little") & (2**63 - 1)
     json.dumps(sf.clip_seed(3, "x"))  # fits JSON / int64
+
+
+def test_atomic_writes_get_umask_permissions_not_mkstemps(tmp_path):
+    old = os.umask(0o022)
+    try:
+        sf.atomic_write_bytes(tmp_path / "a.bin", b"x")
+        os.umask(0o002)
+        sf.atomic_write_json(tmp_path / "b.json", {"k": 1})
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.bin").stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "b.json").stat().st_mode) == 0o664
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin", "b.json"]  # no temp left
+
+
+def test_info_json_with_missing_or_unknown_keys(tmp_path):
+    (tmp_path / "meta").mkdir()
+    (tmp_path / sf.INFO_PATH).write_text(json.dumps({"kind": "motion", "format_version": "1.0"}))
+    with pytest.raises(InputFormatError, match="not a valid info.json.*stage") as err:
+        sf.read_info(tmp_path, "motion")
+    assert "\n" not in str(err.value)
+    (tmp_path / sf.INFO_PATH).write_text(json.dumps({**asdict(make_info()), "colour": 1}))
+    with pytest.raises(InputFormatError, match="not a valid info.json.*colour"):
+        sf.read_info(tmp_path, "motion")
+    (tmp_path / sf.INFO_PATH).write_text(json.dumps({**asdict(make_info()), "kind": "video"}))
+    with pytest.raises(InputFormatError, match="info.json: unknown shard folder kind 'video'"):
+        sf.read_info(tmp_path, "motion")

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from sketch2colab.datasets.anchors import mesh_anchors
-from sketch2colab.datasets.errors import ConfigError
+from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.motion import ObjectAsset
 from sketch2colab.datasets.rotations import A2R, R2six
 from sketch2colab.datasets.skeleton import BONES, bone_lengths
@@ -23,8 +23,8 @@ from sketch2colab.datasets.synth.meshes import grip_frames, make_object
 from sketch2colab.datasets.synth.paths import compose_planar, cruise, keyframe_track
 from sketch2colab.datasets.synth.phase_labels import (PHASE_STATES, phases_from_weights,
                                                       read_phase_labels)
-from sketch2colab.datasets.synth.scenarios import (OBJECT_SCENARIOS, PERSON_SCENARIOS,
-                                                   object_scene, person_scene)
+from sketch2colab.datasets.synth.scenarios import (MAX_DURATION, MIN_DURATION, OBJECT_SCENARIOS,
+                                                   PERSON_SCENARIOS, object_scene, person_scene)
 from sketch2colab.datasets.synth.writers import Z_UP_TO_Y_UP, npz_dict_bytes
 from sketch2colab.pipelines.cli import main
 
@@ -96,6 +96,23 @@ def test_phases_from_weights():
     weights = np.array([[0.0, 0.5, 1.0, 1.0, 0.0], [0.0, 0.0, 0.2, 1.0, 0.3]])
     assert phases_from_weights(weights).tolist() == [0, 1, 2, 2, 1]
     assert PHASE_STATES == ("approach", "contact", "hold")
+
+
+@pytest.mark.parametrize("content, message", [
+    ("{", "not a phase-label file"),
+    ('{"states": ["approach", "contact", "hold"], "person1": [0, 1]}', "'person2'"),
+    ('{"states": ["a", "b"], "person1": [0], "person2": [0]}', "states"),
+    ('{"states": ["approach", "contact", "hold"], "person1": [0, 1], "person2": [0]}',
+     "mismatched lengths or bad values"),
+    ('{"states": ["approach", "contact", "hold"], "person1": [3], "person2": [0]}',
+     "mismatched lengths or bad values"),
+])
+def test_malformed_phase_labels(tmp_path, content, message):
+    path = tmp_path / "phase_labels.json"
+    path.write_text(content)
+    with pytest.raises(InputFormatError, match=message) as err:
+        read_phase_labels(path)
+    assert str(err.value).startswith(str(path)) and "\n" not in str(err.value)
 
 
 def test_npz_dict_round_trip(tmp_path):
@@ -181,6 +198,24 @@ def test_object_rigid_in_hands_and_on_floor_otherwise(scenes):
                 rel = np.einsum("nji,nj->ni", transforms[grip, :3, :3],
                                 body.positions[grip, joint] - transforms[grip, :3, 3])
                 assert np.ptp(rel, axis=0).max() < 0.02  # fixed point in the object frame
+
+
+def test_scripts_keep_duration_and_object_rules_over_many_draws():
+    """Scripts only (no animation), 40 draws per scenario: 8-12 s long, and on the frame grid
+    the object moves only between two frames that both have some hand at weight 1."""
+    asset = make_object("box", "box001", np.random.default_rng(0))
+    for name in OBJECT_SCENARIOS:
+        for seed in range(40):
+            script = object_scene(name, np.random.default_rng(seed), 15.0, asset)
+            transforms = script.object_transforms
+            assert MIN_DURATION * 15 <= len(transforms) <= MAX_DURATION * 15, (name, seed)
+            held = np.stack([phases_from_weights(p.weights) for p in script.people]).max(0) == 2
+            moved = np.abs(np.diff(transforms[:, :3, 3], axis=0)).max(1) > 1e-9
+            assert not np.any(moved & ~(held[1:] & held[:-1])), (name, seed)
+    for name in PERSON_SCENARIOS:
+        for seed in range(40):
+            frames = len(person_scene(name, np.random.default_rng(seed), 30.0).people[0].root)
+            assert MIN_DURATION * 30 <= frames <= MAX_DURATION * 30, (name, seed, frames)
 
 
 def test_bone_lengths_constant(scenes):

@@ -11,7 +11,7 @@ import pytest
 from factories import FakeSequenceSource, make_clip, make_source
 from sketch2colab.datasets import load_motion_folder
 from sketch2colab.datasets.canonicalize import pair_facing
-from sketch2colab.datasets.errors import ConfigError, InputFormatError
+from sketch2colab.datasets.errors import ConfigError, FormatVersionError, InputFormatError
 from sketch2colab.datasets.motion_shards import load_motion_objects
 from sketch2colab.datasets.shard_folder import SKIPPED_PATH, STATS_PATH, read_info
 from sketch2colab.datasets.skeleton import PELVIS
@@ -171,3 +171,25 @@ def test_rerun_finished_is_a_no_op_and_other_config_is_refused(ingested):
 def test_config_validation(kw, msg):
     with pytest.raises(ConfigError, match=msg):
         ingest.IngestConfig(**kw)
+
+
+def test_out_dir_of_another_version_kind_or_unreadable_marker_is_refused(tmp_path, ingested):
+    source, reference, _ = ingested
+    info = json.loads((reference / "meta/info.json").read_text())
+    out = tmp_path / "m"
+    (out / "meta").mkdir(parents=True)
+    (out / "meta/info.json").write_text(json.dumps({**info, "format_version": "0.9"}))
+    with pytest.raises(FormatVersionError, match=r"format version 0\.9.*delete it or choose"):
+        ingest.run(source, out, CONFIG)
+    (out / "meta/info.json").write_text(json.dumps({**info, "kind": "storyboard"}))
+    with pytest.raises(ConfigError, match="is a 'storyboard' shard folder"):
+        ingest.run(source, out, CONFIG)
+    (out / "meta/info.json").write_text("{half written")
+    with pytest.raises(InputFormatError, match="info.json: unreadable") as err:
+        ingest.run(source, out, CONFIG)
+    assert "\n" not in str(err.value)
+    (out / "meta/info.json").unlink()
+    (out / "meta/progress").mkdir()
+    (out / "meta/progress/run.json").write_text("[]")
+    with pytest.raises(InputFormatError, match="run.json: unreadable .*expected a JSON object"):
+        ingest.run(source, out, CONFIG)

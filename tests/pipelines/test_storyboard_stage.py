@@ -103,7 +103,8 @@ def _poison(motion, tmp_path):
     values = pos.values.to_numpy().copy()
     values[pos.offsets.to_numpy()[1] + 5] = np.nan
     idx = table.schema.get_field_index("positions")
-    table = table.set_column(idx, table.schema.field(idx), pa.ListArray.from_arrays(pos.offsets, pa.array(values)))
+    poisoned = pa.ListArray.from_arrays(pos.offsets, pa.array(values), type=pos.type)
+    table = table.set_column(idx, table.schema.field(idx), poisoned)
     names = table.column("object_names").to_pylist()
     names[2] = ["chair999"]
     idx = table.schema.get_field_index("object_names")

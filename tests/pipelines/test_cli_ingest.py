@@ -1,0 +1,170 @@
+"""`s2c synth` -> `s2c ingest` (both sources) -> `s2c info`, through ``cli.main``, and the
+CLI's answers to bad input: exit 2 with one line naming the file, --on-error, resume."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from factories import write_core4d_root
+from sketch2colab.datasets import MotionClip, load_motion_folder
+from sketch2colab.datasets.core4d import ACTION_CLASSES
+from sketch2colab.datasets.motion import SPLITS
+from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, list_shards
+from sketch2colab.pipelines import ingest
+from sketch2colab.pipelines.cli import main
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    """synth 4 sequences per format, ingest each source, keep exit codes and printed output."""
+    root = tmp_path_factory.mktemp("cli")
+    status = {"synth": main(["synth", "--out", str(root / "raw"), "--clips", "4"])}
+    for source in ("core4d", "interhuman"):
+        status[source] = main(["ingest", "--source", source, "--root",
+                               str(root / "raw" / source), "--out", str(root / source)])
+    return root, status
+
+
+def _one_line_error(capsys, argv, *needles):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_synth_ingest_info_end_to_end(pipeline, capsys):
+    root, status = pipeline
+    assert status == {"synth": 0, "core4d": 0, "interhuman": 0}
+    for source, fps, humans, objects in (("core4d", 15.0, 2, 1), ("interhuman", 30.0, 2, 0)):
+        folder = root / source
+        shards = list_shards(folder)
+        assert shards and all(pq.ParquetFile(p).metadata.num_rows > 0 for p in shards)
+        clips = list(load_motion_folder(folder))
+        assert len(clips) == sum(pq.ParquetFile(p).metadata.num_rows for p in shards)
+        assert len({c.clip_id for c in clips}) == len(clips)
+        for clip in clips:
+            assert isinstance(clip, MotionClip)
+            assert clip.positions.shape == (humans, 120, 22, 3)
+            assert clip.rotations_6d.shape == (humans, 120, 22, 6)
+            assert clip.object_poses.shape == (objects, 120, 7)
+            assert clip.object_anchors.shape[:2] == (objects, 120)
+            assert clip.object_anchors.shape[3] == 3
+            for name in ("positions", "rotations_6d", "object_poses", "object_anchors"):
+                assert getattr(clip, name).dtype == np.float32
+            assert clip.fps == fps and clip.split in SPLITS
+            assert clip.positions[..., 1].min() > -1e-4  # floor at y = 0
+        if source == "core4d":
+            assert all(re.fullmatch(r"2023100\d(_\d)?/\d{3}", c.source_id) for c in clips)
+            assert all(c.action in ACTION_CLASSES and c.text.startswith(c.action) for c in clips)
+            assert all(c.object_anchors.shape[2] > 0 for c in clips)
+        else:
+            assert all(c.source_id.isdigit() and c.action == "" for c in clips)
+            assert all(len(c.text.split("\n")) == 3 for c in clips)
+        for split in SPLITS:
+            assert [c.clip_id for c in load_motion_folder(folder, split=split)] == [
+                c.clip_id for c in clips if c.split == split]
+        capsys.readouterr()
+        assert main(["info", str(folder)]) == 0
+        out = capsys.readouterr().out
+        assert "kind:     motion" in out and f"source:   {source}" in out
+        assert f"version:  {FORMAT_VERSIONS['motion']}\n" in out
+        rows = {s: int(n) for s, n in re.findall(r"^(\w+):\s+(\d+) rows", out, re.M)}
+        assert rows == {s: sum(c.split == s for c in clips) for s in SPLITS}
+        assert "info.json says" not in out
+
+
+def test_rerun_is_a_no_op(pipeline, capsys):
+    root, _ = pipeline
+    before = _files(root / "interhuman")
+    argv = ["ingest", "--source", "interhuman", "--root", str(root / "raw" / "interhuman"),
+            "--out", str(root / "interhuman")]
+    assert main(argv) == 0
+    assert capsys.readouterr().out.startswith("already complete:")
+    assert _files(root / "interhuman") == before
+
+
+def test_interrupted_ingest_resumes_to_the_same_bytes(pipeline, tmp_path, capsys, monkeypatch):
+    root, _ = pipeline
+    argv = ["ingest", "--source", "interhuman", "--root", str(root / "raw" / "interhuman"),
+            "--out", str(tmp_path / "m")]
+    real, calls = ingest.ingest_sequence, []
+
+    def interrupt_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ingest, "ingest_sequence", interrupt_second)
+    assert main(argv) == 130
+    assert "re-run the same command to resume" in capsys.readouterr().err
+    assert not (tmp_path / "m/meta/info.json").exists()
+    monkeypatch.setattr(ingest, "ingest_sequence", real)
+    assert main(argv) == 0
+    assert _files(tmp_path / "m") == _files(root / "interhuman")
+
+
+def test_bad_roots_and_folders_exit_2_with_one_line(pipeline, tmp_path, capsys):
+    root, _ = pipeline
+    _one_line_error(capsys, ["ingest", "--source", "core4d", "--root", str(tmp_path / "nowhere"),
+                             "--out", str(tmp_path / "m")], "nowhere/human_object_motions")
+    (tmp_path / "empty" / "human_object_motions").mkdir(parents=True)
+    _one_line_error(capsys, ["ingest", "--source", "core4d", "--root", str(tmp_path / "empty"),
+                             "--out", str(tmp_path / "m")], "no <date>/<seq> sequence folders")
+    _one_line_error(capsys, ["ingest", "--source", "interhuman", "--root", str(tmp_path),
+                             "--out", str(tmp_path / "m")], "motions_processed/person1")
+    _one_line_error(capsys, ["ingest", "--source", "interhuman", "--root",
+                             str(root / "raw" / "interhuman"), "--out", str(root / "interhuman"),
+                             "--clip-frames", "60"], "another config or input")
+    _one_line_error(capsys, ["ingest", "--source", "interhuman", "--root",
+                             str(root / "raw" / "interhuman"), "--out", str(tmp_path / "m"),
+                             "--split-mode", "paper"], "--split-mode paper is for core4d")
+    _one_line_error(capsys, ["info", str(tmp_path / "nowhere")], "nowhere: no such folder")
+    _one_line_error(capsys, ["info", str(tmp_path)], "meta/info.json: missing")
+
+
+def test_info_on_other_version_and_corrupt_shard(pipeline, tmp_path, capsys):
+    root, _ = pipeline
+    folder = tmp_path / "motion"
+    shutil.copytree(root / "interhuman", folder)
+    info = json.loads((folder / "meta/info.json").read_text())
+    (folder / "meta/info.json").write_text(json.dumps({**info, "format_version": "0.5"}))
+    assert main(["info", str(folder)]) == 0  # info reports a mismatch instead of failing
+    assert "version:  0.5 (this sketch2colab reads 1.0; re-run" in capsys.readouterr().out
+    _one_line_error(capsys, ["ingest", "--source", "interhuman", "--root",
+                             str(root / "raw" / "interhuman"), "--out", str(folder)],
+                    "format version 0.5")
+    (folder / "meta/info.json").write_text(json.dumps(info))
+    shard = list_shards(folder)[0]
+    shard.write_bytes(shard.read_bytes()[:100])
+    _one_line_error(capsys, ["info", str(folder)], str(shard), "unreadable Parquet file")
+
+
+def test_on_error_skip_records_and_fail_exits_2(tmp_path, capsys):
+    raw = tmp_path / "core4d"
+    write_core4d_root(raw, num_frames=8)
+    bad = raw / "human_object_motions" / "20231002" / "005" / "person2_poses.npz"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    common = ["ingest", "--source", "core4d", "--root", str(raw), "--clip-frames", "4"]
+    _one_line_error(capsys, [*common, "--on-error", "fail", "--out", str(tmp_path / "fail")],
+                    str(bad), "cannot read the pose file")
+    assert main([*common, "--on-error", "skip", "--out", str(tmp_path / "skip")]) == 0
+    assert "skipped 1 inputs" in capsys.readouterr().out
+    skipped = json.loads((tmp_path / "skip" / "meta/skipped.json").read_text())
+    assert [s["source_id"] for s in skipped] == ["20231002/005"]
+    assert str(bad) in skipped[0]["reason"] and "cannot read" in skipped[0]["reason"]
+    ids = {c.source_id for c in load_motion_folder(tmp_path / "skip")}
+    assert ids == {"20231002/004", "20231003_1/tst"}
