@@ -140,7 +140,9 @@ def _process_shard(motion_dir: Path, out_dir: Path, rel: Path, mapper: Callable)
 def build_info(motion_dir: Path, config: StoryboardConfig, global_seed: int,
                rows_per_split: dict[str, int] | None = None) -> FolderInfo:
     """The storyboard folder's ``info.json``: full config, seed, the motion fingerprint."""
-    from sketch2colab.pipelines.cli import package_version
+    # Not cli.package_version: importing the CLI imports every command, training included
+    # (seconds), which a library call of this stage should not pay.
+    from sketch2colab.pipelines.ingest import _code_version as package_version
 
     motion_info = read_info(motion_dir, MOTION_KIND)
     inputs = [motion_dir / INFO_PATH, *motion_shard_paths(motion_dir)]

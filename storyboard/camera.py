@@ -77,14 +77,17 @@ def project_points_numpy(points: np.ndarray, intrinsics: np.ndarray, world_to_ca
     k = np.asarray(intrinsics, np.float64)
     e = np.asarray(world_to_camera, np.float64)
     pts = np.asarray(points, np.float64)
-    cam = pts.reshape(-1, 3) @ e[:3, :3].T + e[:3, 3]               # (P, 3); flat: one BLAS call
+    # Coordinates as rows, (3, P): numpy's strided column slices of (P, 3) are several times
+    # slower than contiguous rows, and the matrix products stay single BLAS calls.
+    cam = e[:3, :3] @ pts.reshape(-1, 3).T + e[:3, 3:]                          # (3, P)
     if model == "orthographic":
-        uv = cam[:, :2] @ k[:2, :2].T + k[:2, 2]
+        plane = cam[:2]
     elif model == "perspective":
-        uv = (cam[:, :2] / np.maximum(cam[:, 2:3], _MIN_DEPTH)) @ k[:2, :2].T + k[:2, 2]
+        plane = cam[:2] / np.maximum(cam[2], _MIN_DEPTH)
     else:
         raise ValueError(f"camera model must be one of {sorted(PROJECTIONS)}, got {model!r}")
-    return uv.reshape(*pts.shape[:-1], 2)
+    uv = k[:2, :2] @ plane + k[:2, 2:]                                           # (2, P)
+    return uv.T.reshape(*pts.shape[:-1], 2)
 
 
 @dataclass(frozen=True)
@@ -170,12 +173,17 @@ def pair_facing(positions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return total / norm if norm > 1e-6 else np.array([0.0, 1.0])
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b of two 3-vectors (``np.cross`` costs ten times more on single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     """OpenCV world_to_camera (4, 4) for a camera at ``eye`` looking at ``target`` (Y up)."""
     forward = (target - eye) / np.linalg.norm(target - eye)
-    right = np.cross(forward, _UP)
+    right = _cross(forward, _UP)
     right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
+    down = _cross(forward, right)
     rot = np.stack([right, down, forward])                              # rows: camera axes
     extrinsics = np.eye(4)
     extrinsics[:3, :3] = rot

@@ -183,7 +183,7 @@ def hand_object_distances(positions: np.ndarray, rotations: np.ndarray, translat
         (H, 2, O, N) distances (negative inside the box).
     """
     wrists = positions[:, :, list(WRISTS)].transpose(0, 2, 1, 3)[:, :, None]  # (H, 2, 1, N, 3)
-    local = np.einsum("onji,hwonj->hwoni", rotations, wrists - translations)    # R^T (p - t)
+    local = ((wrists - translations)[..., None, :] @ rotations)[..., 0, :]       # R^T (p - t)
     centre, half = boxes.mean(1), (boxes[:, 1] - boxes[:, 0]) / 2.0             # (O, 3)
     q = np.abs(local - centre[:, None]) - half[:, None]                         # (H, 2, O, N, 3)
     sdf = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0)
@@ -259,10 +259,10 @@ def detect_events(positions: np.ndarray, fps: float, config: KeyframeConfig,
               + detect_root_reversals(positions, fps, config))
     if len(rotations):
         dist = hand_object_distances(positions, rotations, translations, object_anchors, boxes)
-        h, w, o = np.meshgrid(np.arange(num_humans), np.arange(2), np.arange(len(rotations)),
-                              indexing="ij")
+        rows = np.arange(dist.shape[0] * 2 * len(rotations))                    # (H · 2 · O,)
         events += detect_contact_events(dist.reshape(-1, dist.shape[-1]), config,
-                                        np.asarray(WRISTS)[w.ravel()], h.ravel())
+                                        np.asarray(WRISTS)[rows // len(rotations) % 2],
+                                        rows // (2 * len(rotations)))
     if num_humans >= 2:
         wrists = positions[:2, :, list(WRISTS)]                                  # (2, N, 2, 3)
         dist = np.linalg.norm(wrists[0][:, :, None] - wrists[1][:, None], axis=-1)  # (N, 2, 2)

@@ -116,9 +116,14 @@ def panel_label(sb: Storyboard, k: int) -> str:
     return text
 
 
-def _text(img: np.ndarray, text: str, centre_x: int, baseline: int, height: int) -> None:
+def _text(img: np.ndarray, text: str, centre_x: int, baseline: int, height: int,
+          max_width: int) -> None:
+    """Centred text about ``height`` px tall, shrunk to at most ``max_width`` px wide."""
     scale = height / 40.0
     (w, _), _ = cv2.getTextSize(text, _FONT, scale, 1)
+    if w > max_width:
+        scale *= max_width / w
+        (w, _), _ = cv2.getTextSize(text, _FONT, scale, 1)
     cv2.putText(img, text, (int(centre_x - w / 2), baseline), _FONT, scale, (30, 30, 30), 1, cv2.LINE_AA)
 
 
@@ -136,13 +141,13 @@ def render_strip(storyboard: Storyboard, panel_size: int = 256, clean: bool = Fa
     strip = np.full((HEADER_HEIGHT + panel_size + LABEL_HEIGHT, max(1, k_count) * panel_size, 3),
                     BACKGROUND, np.uint8)
     header = f"{sb.clip_id}  ({sb.num_frames} frames, seed {sb.seed})"
-    _text(strip, header, strip.shape[1] // 2, HEADER_HEIGHT - 8, 20)
+    _text(strip, header, strip.shape[1] // 2, HEADER_HEIGHT - 8, 20, strip.shape[1] - 8)
     for k in range(k_count):
         x0 = k * panel_size
         strip[HEADER_HEIGHT:HEADER_HEIGHT + panel_size, x0:x0 + panel_size] = render_panel(
             sb, k, panel_size, clean)
         _text(strip, panel_label(sb, k), x0 + panel_size // 2,
-              HEADER_HEIGHT + panel_size + LABEL_HEIGHT - 10, 18)
+              HEADER_HEIGHT + panel_size + LABEL_HEIGHT - 10, 18, panel_size - 8)
     return strip
 
 

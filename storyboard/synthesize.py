@@ -95,14 +95,15 @@ _SECTIONS = {"camera": CameraConfig, "keyframes": KeyframeConfig, "trajectories"
 
 
 class _StepClock:
-    """Adds each step's wall time (s) to ``timings[step]`` when a dict is given."""
+    """Adds each step's CPU time of the calling thread (s) to ``timings[step]`` when a dict is
+    given: a per-core cost, less affected than wall time by other processes on the machine."""
 
     def __init__(self, timings: dict[str, float] | None) -> None:
-        self.timings, self.last = timings, time.perf_counter()
+        self.timings, self.last = timings, time.thread_time()
 
     def __call__(self, step: str) -> None:
         if self.timings is not None:
-            now = time.perf_counter()
+            now = time.thread_time()
             self.timings[step] = self.timings.get(step, 0.0) + now - self.last
             self.last = now
 
@@ -175,7 +176,8 @@ def synthesize_storyboard(clip: MotionClip, objects: Mapping[str, ObjectAsset],
         config: all synthesis parameters.
         seed: the per-clip seed (stored in the result).
         decimated: optional already-decimated meshes by name, preferred for silhouettes.
-        timings: optional dict that receives each step's wall time in seconds (benchmarks).
+        timings: optional dict that receives each step's CPU time (this thread) in seconds,
+            added to what it holds (benchmarks).
 
     Raises:
         InputFormatError: an object of the clip has no mesh in ``objects``.

@@ -177,3 +177,54 @@ def test_out_must_differ_from_the_input(sketched):
     _, sb_dir, sketches, _ = sketched
     with pytest.raises(InputFormatError, match="--out must be a new folder"):
         import_sketches(sb_dir, sketches, sb_dir)
+
+
+def _doc_example():
+    """The JSON block of docs/hand_drawn_format.md's "Minimal example"."""
+    from pathlib import Path
+    text = (Path(__file__).parents[2] / "docs" / "hand_drawn_format.md").read_text()
+    return json.loads(text.split("### Minimal example", 1)[1].split("```json", 1)[1].split("```", 1)[0])
+
+
+def test_the_documented_example_is_a_valid_frame(tmp_path):
+    doc = _doc_example()
+    cv2.imwrite(str(tmp_path / doc["image"]), np.full((512, 512), 255, np.uint8))
+    (tmp_path / "frame.json").write_text(json.dumps(doc))
+    frame = read_sketch_frame(tmp_path / "frame.json")
+    assert (frame.clip_id, frame.location, frame.canvas) == ("core4d:20231002/001:0", 40.34, (512, 512))
+    assert frame.joints.shape == (2, 22, 2) and frame.drawn.sum(1).tolist() == [22, 3]
+    drawn_of_second = [JOINT_INDEX[n] for n in ("pelvis", "left_wrist", "right_wrist")]
+    assert frame.drawn[1, drawn_of_second].all()
+    np.testing.assert_array_equal(frame.joints[1, JOINT_INDEX["right_wrist"]], [372.0, 290.0])
+    (stroke,) = frame.strokes
+    assert (stroke.human, stroke.joint, stroke.points.shape) == (0, JOINT_INDEX["right_wrist"], (4, 2))
+    np.testing.assert_array_equal(stroke.arrow, [[128.0, 302.0], [137.0, 294.0]])
+
+
+def test_example_script_round_trip(tmp_path, capsys):
+    """scripts/make_example_sketches.py -> import_sketches: the drawn frames come back as the
+    keyframes of the clip, joint for joint."""
+    import importlib.util
+    from pathlib import Path
+    script = Path(__file__).parents[2] / "scripts" / "make_example_sketches.py"
+    spec = importlib.util.spec_from_file_location("make_example_sketches", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    boards = [make_storyboard(make_clip(num_frames=20, clip_id="a"), num_keyframes=3),
+              make_storyboard(make_clip(num_frames=20, clip_id="b", seed=3), num_keyframes=2, seed=4)]
+    sb_dir = _sb_folder(tmp_path / "sb", boards)
+    assert module.main(["--storyboard", str(sb_dir), "--out", str(tmp_path / "sk"), "--clips", "2"]) == 0
+    assert "wrote 5 hand-drawn frames" in capsys.readouterr().out
+    assert sorted(p.name for p in (tmp_path / "sk").iterdir()) == sorted(
+        f"{c}_k{k}.{ext}" for c, n in (("a", 3), ("b", 2)) for k in range(n) for ext in ("json", "png"))
+    counts = import_sketches(sb_dir, tmp_path / "sk", tmp_path / "sb2", ratio=1.0)
+    assert counts == {"clips": 2, "keyframes": 5}
+    sketches = load_sketch_folder(tmp_path / "sk")
+    for sb, before in zip(load_storyboard_folder(tmp_path / "sb2"), boards):
+        assert sb.hand_drawn.all()
+        for k, frame in enumerate(sketches[sb.clip_id]):
+            np.testing.assert_allclose(sb.keyposes_2d[k][frame.drawn], frame.joints[frame.drawn], atol=1e-4)
+        np.testing.assert_array_equal(sb.keyposes_2d_clean, before.keyposes_2d_clean)
+        np.testing.assert_array_equal(sb.silhouettes, before.silhouettes)
+    assert module.main(["--storyboard", str(tmp_path / "missing"), "--out", str(tmp_path / "x")]) == 2
+    assert "error:" in capsys.readouterr().err

@@ -22,6 +22,17 @@ def test_strip_layout():
     assert strip.shape == (HEADER_HEIGHT + 128 + LABEL_HEIGHT, 4 * 128, 3) and strip.dtype == np.uint8
 
 
+def test_long_header_and_labels_stay_inside_the_strip():
+    sb = make_storyboard(make_clip(clip_id="core4d:20231002/001:0-a-rather-long-clip-id"), num_keyframes=2)
+    strip = render_strip(dataclasses.replace(sb, seed=436446661566720123), panel_size=96)
+    ink = (strip < 128).all(-1)                                       # dark text pixels
+    header, labels = ink[:HEADER_HEIGHT], ink[HEADER_HEIGHT + 96:]
+    assert header.any() and not header[:, :2].any() and not header[:, -2:].any()
+    for k in range(2):                                                # each label in its panel
+        panel = labels[:, k * 96:(k + 1) * 96]
+        assert panel.any() and not panel[:, :2].any() and not panel[:, -2:].any()
+
+
 def test_label_shows_location_and_frame():
     sb = make_storyboard(make_clip(num_frames=11), num_keyframes=3)  # k = 0, 5.5, 11
     # ν(5.5) = 1 + round(5.5 * 10 / 11) = 6; ν(11) = 11.

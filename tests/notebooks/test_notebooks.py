@@ -1,0 +1,76 @@
+"""The notebooks run top to bottom on tiny data (DESIGN.md: notebooks are executed by the tests).
+
+The kernel is ``python3`` as jupyter_client resolves it: a spec whose command is ``python``
+runs with the interpreter of the test process (nothing is installed).
+"""
+
+from collections import Counter
+from pathlib import Path
+
+import nbformat
+import pytest
+from factories import make_sb_motion_folder
+from nbclient import NotebookClient
+
+from sketch2colab.pipelines import storyboard_stage
+from sketch2colab.storyboard import StoryboardConfig, load_storyboard_folder
+
+NOTEBOOKS = Path(__file__).parents[2] / "notebooks"
+
+
+def _execute(name: str, cwd: Path) -> nbformat.NotebookNode:
+    notebook = nbformat.read(NOTEBOOKS / name, as_version=4)
+    NotebookClient(notebook, kernel_name="python3", timeout=120,
+                   resources={"metadata": {"path": str(cwd)}}).execute()
+    return notebook
+
+
+def _text(cell) -> str:
+    return "".join(o.get("text", "") for o in cell.outputs if o.output_type == "stream")
+
+
+def _images(cell) -> int:
+    return sum("image/png" in o.get("data", {}) for o in cell.outputs)
+
+
+def _cell(notebook, starts_with: str):
+    return next(c for c in notebook.cells if c.cell_type == "code" and starts_with in c.source)
+
+
+@pytest.fixture(scope="module")
+def storyboard_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("nb")
+    motion = make_sb_motion_folder(root / "motion", num_frames=40)
+    storyboard_stage.run(motion, root / "sb", StoryboardConfig(), seed=3)
+    return root / "sb"
+
+
+def test_inspect_storyboards_runs_on_a_folder(storyboard_folder, tmp_path, monkeypatch):
+    monkeypatch.setenv("S2C_STORYBOARD_DIR", str(storyboard_folder))
+    monkeypatch.setenv("S2C_NUM_CLIPS", "2")
+    notebook = _execute("inspect_storyboards.ipynb", tmp_path)
+    boards = list(load_storyboard_folder(storyboard_folder))
+    assert f"loaded {len(boards)} storyboards from {storyboard_folder}" in _text(_cell(notebook, "folder ="))
+    summary = _cell(notebook, "summary = pd.DataFrame")
+    html = summary.outputs[0]["data"]["text/html"]
+    assert all(sb.clip_id in html for sb in boards)
+    strips = _cell(notebook, "shown = boards[:NUM_CLIPS]")
+    assert _images(strips) == 2 and "drew 2 strips" in _text(strips)
+    overlay = _cell(notebook, "def distance_to_polyline")
+    assert _images(overlay) == 1
+    median = float(_text(overlay).split("median offset ")[1].split(" px")[0])
+    assert 0.3 < median < 6.0  # jitter std 1-3 px plus 2 px Perlin: a few pixels, never zero
+    counts = _cell(notebook, "keyframe_counts = Counter")
+    assert _images(counts) == 1
+    expected_k = dict(sorted(Counter(sb.num_keyframes for sb in boards).items()))
+    expected_events = dict(Counter(e.kind for sb in boards for e in sb.events).most_common())
+    assert f"keyframes per clip: {expected_k}" in _text(counts)
+    assert f"events by type: {expected_events}" in _text(counts)
+
+
+@pytest.mark.slow
+def test_inspect_storyboards_builds_its_own_tiny_folder(tmp_path, monkeypatch):
+    monkeypatch.delenv("S2C_STORYBOARD_DIR", raising=False)
+    notebook = _execute("inspect_storyboards.ipynb", tmp_path)
+    assert "loaded " in _text(_cell(notebook, "folder ="))
+    assert _images(_cell(notebook, "shown = boards[:NUM_CLIPS]")) >= 1
