@@ -29,6 +29,7 @@ import json
 import os
 import secrets
 from dataclasses import asdict, dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -50,6 +51,14 @@ SHARD_TEMPLATE = "data/{split}/shard-{index:05d}.parquet"
 FORMAT_VERSIONS: dict[str, str] = {"motion": "1.0", "storyboard": "1.0", "generated": "1.0"}
 UPGRADE_HINT = "re-run the stage that wrote it with this version of sketch2colab"
 
+
+
+def code_version() -> str:
+    """The installed ``sketch2colab`` version, stored in every ``info.json`` (and ``s2c --version``)."""
+    try:
+        return version("sketch2colab")
+    except PackageNotFoundError:  # running from a source tree without an install
+        return "0+unknown"
 
 @dataclass(frozen=True)
 class FolderInfo:

@@ -9,21 +9,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from importlib.metadata import PackageNotFoundError, version
 from typing import Sequence
 
 from sketch2colab.datasets.errors import S2CError
+from sketch2colab.datasets.shard_folder import code_version
 from sketch2colab.pipelines import cmd_synth, cmd_ingest, cmd_storyboard, cmd_render, cmd_info, cmd_train, cmd_demo
 
 # The sub-command modules, in the order `s2c --help` lists them.
 COMMAND_MODULES = (cmd_synth, cmd_ingest, cmd_storyboard, cmd_render, cmd_info, cmd_train, cmd_demo)
-
-
-def package_version() -> str:
-    try:
-        return version("sketch2colab")
-    except PackageNotFoundError:  # running from a source tree without an install
-        return "0+unknown"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="s2c",
         description="Sketch2Colab toolkit: motion data -> storyboard conditions -> training.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {code_version()}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module in COMMAND_MODULES:
         module.register(subparsers)

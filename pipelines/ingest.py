@@ -21,7 +21,6 @@ import hashlib
 import json
 import shutil
 from dataclasses import asdict, dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Callable
 
@@ -30,7 +29,7 @@ from sketch2colab.datasets.errors import ConfigError, FormatVersionError, InputF
 from sketch2colab.datasets.motion import SPLITS, MotionClip, ObjectAsset
 from sketch2colab.datasets.motion_shards import KIND, iter_shard_batches, write_motion_shard
 from sketch2colab.datasets.object_table import build_object_record, write_object_table
-from sketch2colab.datasets.shard_folder import (FORMAT_VERSIONS, INFO_PATH, OBJECTS_PATH,
+from sketch2colab.datasets.shard_folder import (FORMAT_VERSIONS, code_version, INFO_PATH, OBJECTS_PATH,
                                                 SKIPPED_PATH, STATS_PATH, FolderInfo,
                                                 atomic_write_json, list_shards, shard_path,
                                                 write_info)
@@ -215,20 +214,13 @@ def _finish(source: SequenceSource, out: Path, config: IngestConfig, ids: list[s
     ids_hash = hashlib.sha256("\n".join(ids).encode()).hexdigest()[:16]
     write_info(out, FolderInfo(
         kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="ingest",
-        code_version=_code_version(), config={"source": source.dataset, **asdict(config)},
+        code_version=code_version(), config={"source": source.dataset, **asdict(config)},
         fps=float(source.fps), input_fingerprints={"sequence_ids": ids_hash},
         rows_per_split=rows,
         extra={"run_fingerprint": fingerprint, "num_sequences": len(ids),
                "num_skipped": len(skipped), "num_objects": num_objects}))
     shutil.rmtree(out / PROGRESS_DIR, ignore_errors=True)
     return IngestResult(out, rows, len(skipped), skipped=skipped)
-
-
-def _code_version() -> str:
-    try:
-        return version("sketch2colab")
-    except PackageNotFoundError:
-        return "0+unknown"
 
 
 def run(source: SequenceSource, out_dir: str | Path, config: IngestConfig = IngestConfig(),

@@ -32,7 +32,7 @@ from sketch2colab.datasets.motion_shards import (
     KIND as MOTION_KIND, MOTION_SCHEMA, load_motion_objects, motion_shard_paths, table_to_clips,
 )
 from sketch2colab.datasets.shard_folder import (
-    FORMAT_VERSIONS, INFO_PATH, OBJECTS_PATH, SKIPPED_PATH, FolderInfo, atomic_write_json,
+    FORMAT_VERSIONS, INFO_PATH, code_version, OBJECTS_PATH, SKIPPED_PATH, FolderInfo, atomic_write_json,
     clip_seed, fingerprint_files, list_shards, read_info, read_parquet, write_info,
 )
 from sketch2colab.datasets.sources import SkipRecord
@@ -140,16 +140,12 @@ def _process_shard(motion_dir: Path, out_dir: Path, rel: Path, mapper: Callable)
 def build_info(motion_dir: Path, config: StoryboardConfig, global_seed: int,
                rows_per_split: dict[str, int] | None = None) -> FolderInfo:
     """The storyboard folder's ``info.json``: full config, seed, the motion fingerprint."""
-    # Not cli.package_version: importing the CLI imports every command, training included
-    # (seconds), which a library call of this stage should not pay.
-    from sketch2colab.pipelines.ingest import _code_version as package_version
-
     motion_info = read_info(motion_dir, MOTION_KIND)
     inputs = [motion_dir / INFO_PATH, *motion_shard_paths(motion_dir)]
     if (motion_dir / OBJECTS_PATH).is_file():
         inputs.append(motion_dir / OBJECTS_PATH)
     return FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="storyboard",
-                      code_version=package_version(),
+                      code_version=code_version(),
                       config={"storyboard": config_to_dict(config), "seed": global_seed},
                       fps=motion_info.fps, camera_convention=CAMERA_CONVENTION,
                       input_fingerprints={"motion": fingerprint_files(inputs)},
