@@ -40,7 +40,7 @@ from sketch2colab.models.energies.physics import (
 from sketch2colab.models.energies.polyline import point_segment_distances, soft_polyline_distance
 from sketch2colab.models.energies.sdf import (
     BONE_RADII, SDFGrid, capsule_axis_samples, capsule_body_sdf, ground_sdf, grid_sdf,
-    object_sdf, world_to_object,
+    object_sdf, sdf_grids_from_records, world_to_object,
 )
 from sketch2colab.models.energies.sketch_plane import project_clip_points
 from sketch2colab.models.energies.weights import TERM_NAMES, TimeWeights, time_weights, total_energy
@@ -48,15 +48,14 @@ from sketch2colab.models.energies.weights import TERM_NAMES, TimeWeights, time_w
 __all__ = [
     "BONE_RADII", "CTMC_STATES", "DEFAULT_CONFIG", "EnergyConfig", "FOOT_CONTACT_JOINTS",
     "SDFGrid", "TERM_NAMES", "TimeWeights", "active_mean", "capsule_axis_samples",
-    "capsule_body_sdf", "clip_per_clip_norm", "contact_energy", "ctmc_contact_gate",
-    "exact_vjp", "foot_skating_energy", "gather_keyframe_joints", "gather_trajectory_joints",
-    "grid_sdf", "ground_energy", "ground_sdf", "huber", "joint_anchor_distances",
-    "joint_joint_distances", "joint_surface_distances", "keyframe_energy_2d",
-    "keyframe_energy_3d", "keyframe_frame_index", "keyframe_quality_gate", "keyframe_weights_2d",
-    "object_sdf", "path_gate", "penetration_energy", "point_segment_distances",
-    "project_clip_points", "raw_guidance", "safe_norm", "sample_object_surface",
-    "savgol_smooth", "scale_2d", "scale_3d", "smoothness_energy", "soft_polyline_distance",
-    "spacing_energy", "time_gate", "time_weights", "total_energy", "trajectory_activity",
-    "trajectory_energy_2d", "trajectory_energy_3d", "trajectory_quality_gate",
-    "trajectory_weights_2d", "world_to_object",
+    "capsule_body_sdf", "clip_per_clip_norm", "contact_energy", "ctmc_contact_gate", "exact_vjp",
+    "foot_skating_energy", "gather_keyframe_joints", "gather_trajectory_joints", "grid_sdf",
+    "ground_energy", "ground_sdf", "huber", "joint_anchor_distances", "joint_joint_distances",
+    "joint_surface_distances", "keyframe_energy_2d", "keyframe_energy_3d", "keyframe_frame_index",
+    "keyframe_quality_gate", "keyframe_weights_2d", "object_sdf", "path_gate",
+    "penetration_energy", "point_segment_distances", "project_clip_points", "raw_guidance",
+    "safe_norm", "sample_object_surface", "savgol_smooth", "scale_2d", "scale_3d",
+    "sdf_grids_from_records", "smoothness_energy", "soft_polyline_distance", "spacing_energy",
+    "time_gate", "time_weights", "total_energy", "trajectory_activity", "trajectory_energy_2d",
+    "trajectory_energy_3d", "trajectory_quality_gate", "trajectory_weights_2d", "world_to_object",
 ]

@@ -12,6 +12,11 @@ Surfaces and fields (see :mod:`.sdf`):
   other body (ordered pairs h ≠ h').
 
 Z_pen = N · (H · 21 · S + number of real objects · P): every surface sample at every frame.
+
+Both human terms use an exact broadphase (bounding boxes, see :func:`_human_human_total` and
+:func:`.sdf.nearest_object_sdf`): samples that provably cannot touch a body or an object are
+not measured against it, which leaves the energy and its gradient unchanged (tested against
+the brute force) and makes the usual case of bodies apart cheap.
 """
 
 from __future__ import annotations
@@ -22,9 +27,10 @@ import trimesh
 
 from sketch2colab.datasets.rotations import Q2R
 from sketch2colab.models.energies.config import DEFAULT_CONFIG, EnergyConfig
+from sketch2colab.models.energies.normalization import safe_norm
 from sketch2colab.models.energies.sdf import (
-    SDFGrid, capsule_axis_samples, capsule_body_sdf, capsule_sample_radii, ground_sdf,
-    object_sdf,
+    BONE_RADIUS_LIST, BROADPHASE_SLACK, SDFGrid, capsule_axis_samples, capsule_body_sdf,
+    capsule_sample_radii, ground_sdf, nearest_object_sdf, object_sdf,
 )
 
 
@@ -62,17 +68,44 @@ def _object_world_points(object_poses: torch.Tensor, object_points: torch.Tensor
 def _human_scene_depth(samples: torch.Tensor, radii: torch.Tensor,
                        object_poses: torch.Tensor | None, grids: SDFGrid | None,
                        object_mask: torch.Tensor | None) -> torch.Tensor:
-    """Scene SDF (B, H, N, M) at the deepest points of the human samples (B, H, N, M, 3)."""
+    """Scene SDF (B, H, N, M) at the deepest points of the human samples (B, H, N, M, 3).
+
+    Object SDFs are looked up only within reach of each sample's radius
+    (:func:`.sdf.nearest_object_sdf`); farther objects cannot be the scene's negative minimum.
+    """
     scene = ground_sdf(samples)
     if grids is not None:
         b, h, n, m, _ = samples.shape
-        per_object = object_sdf(samples.transpose(1, 2).reshape(b, n, h * m, 3), object_poses,
-                                grids)  # (B, O, N, H·M)
-        if object_mask is not None:
-            per_object = per_object.masked_fill(~object_mask[:, :, None, None], float("inf"))
-        nearest = per_object.amin(1).reshape(b, n, h, m).transpose(1, 2)  # (B, H, N, M)
-        scene = torch.minimum(scene, nearest)
+        flat = samples.transpose(1, 2).reshape(b, n, h * m, 3)  # (B, N, H·M, 3)
+        nearest = nearest_object_sdf(flat, object_poses, grids, radii.repeat(h), object_mask)
+        scene = torch.minimum(scene, nearest.reshape(b, n, h, m).transpose(1, 2))  # (B, H, N, M)
     return scene - radii
+
+
+def _human_human_total(samples: torch.Tensor, radii: torch.Tensor, positions: torch.Tensor,
+                       s_3d: torch.Tensor) -> torch.Tensor:
+    """Σ over ordered pairs h ≠ h' of [−(D_body^(h')(c) − r_c)/s_3D]_+² per clip, (B,).
+
+    Exact broadphase: every bone of body h' lies in the axis-aligned box of its joints, so a
+    sample farther than r_c + max r_bone (+ 1 mm slack) from that box is outside body h' and
+    adds 0; only the remaining samples are measured against the 21 bones.
+    """
+    b, h = positions.shape[:2]
+    total = positions.new_zeros(b)
+    reach = radii + max(BONE_RADIUS_LIST) + BROADPHASE_SLACK  # (M,)
+    for shift in range(1, h):  # ordered pairs (h, h + shift mod H); loops over humans only
+        other = positions.roll(shift, dims=1)  # body h + shift for the samples of body h
+        with torch.no_grad():
+            lo, hi = other.amin(3, keepdim=True), other.amax(3, keepdim=True)  # (B, H, N, 1, 3)
+            gap = safe_norm(samples - torch.minimum(torch.maximum(samples, lo), hi))  # (B,H,N,M)
+            near = (gap <= reach).nonzero(as_tuple=True)  # (K,) each: b, h, n, m
+        if near[0].numel() == 0:
+            continue
+        points = samples[near][:, None]  # (K, 1, 3)
+        depth = capsule_body_sdf(points, other[near[:3]])[:, 0] - radii[near[3]]  # (K,)
+        terms = (-depth / s_3d[near[0]]).clamp_min(0.0).square()
+        total = total.index_add(0, near[0], terms)
+    return total
 
 
 def _object_scene_depth(points: torch.Tensor, object_poses: torch.Tensor, grids: SDFGrid,
@@ -118,10 +151,8 @@ def penetration_energy(positions: torch.Tensor, s_3d: torch.Tensor,
     total = _squared_depth(_human_scene_depth(samples, radii, object_poses, grids, object_mask),
                            s_3d).flatten(1).sum(1)
     count = torch.full_like(s_3d, float(h * n * samples.shape[3]))
-    for shift in range(1, h):  # ordered pairs (h, h + shift mod H); loops over humans only
-        other = positions.roll(shift, dims=1)  # body h + shift for the samples of body h
-        depth = capsule_body_sdf(samples, other) - radii  # (B, H, N, M)
-        total = total + cfg.lambda_hh * _squared_depth(depth, s_3d).flatten(1).sum(1)
+    if cfg.lambda_hh > 0:
+        total = total + cfg.lambda_hh * _human_human_total(samples, radii, positions, s_3d)
     if grids is not None:
         points = _object_world_points(object_poses, object_points)  # (B, O, N, P, 3)
         terms = _squared_depth(_object_scene_depth(points, object_poses, grids, object_mask),

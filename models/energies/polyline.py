@@ -24,6 +24,10 @@ def point_segment_distances(points: torch.Tensor, starts: torch.Tensor,
                             ends: torch.Tensor) -> torch.Tensor:
     """‖x − Proj_[a, b](x)‖₂ for every point and segment (inside Eq. S20).
 
+    Computed coordinate by coordinate on (..., P, S) planes (no reductions over the tiny
+    coordinate axis, which dominate the cost on CPU). The norm is clamped below at
+    sqrt(finfo.tiny) (≈ 1e-19 in float32) so its gradient at 0 is 0.
+
     Args:
         points: (..., P, D).
         starts, ends: (..., S, D) segment end points a_s, b_s.
@@ -31,13 +35,17 @@ def point_segment_distances(points: torch.Tensor, starts: torch.Tensor,
     Returns:
         (..., P, S) Euclidean distances; a zero-length segment gives ‖x − a‖.
     """
-    along = ends - starts  # (..., S, D)
-    rel = points[..., :, None, :] - starts[..., None, :, :]  # (..., P, S, D)
-    length2 = along.square().sum(-1)[..., None, :]  # (..., 1, S)
+    x, a = points.unbind(-1), starts.unbind(-1)  # D tensors (..., P) and (..., S)
+    along = [b_d - a_d for a_d, b_d in zip(a, ends.unbind(-1))]  # D x (..., S)
+    length2 = sum(v * v for v in along)  # (..., S)
     degenerate = length2 <= _DEGENERATE_LENGTH2
-    raw = (rel * along[..., None, :, :]).sum(-1) / torch.where(degenerate, 1.0, length2)
-    t = torch.where(degenerate, torch.zeros_like(raw), raw.clamp(0.0, 1.0))  # (..., P, S)
-    return safe_norm(rel - t[..., None] * along[..., None, :, :])
+    inverse = torch.where(degenerate, 0.0, 1.0 / torch.where(degenerate, 1.0, length2))
+    along = [v[..., None, :] for v in along]  # D x (..., 1, S)
+    rel = [x_d[..., :, None] - a_d[..., None, :] for x_d, a_d in zip(x, a)]  # D x (..., P, S)
+    dot = sum(r * v for r, v in zip(rel, along))
+    t = (dot * inverse[..., None, :]).clamp(0.0, 1.0)  # 0 on a zero-length segment
+    squared = sum((r - t * v).square() for r, v in zip(rel, along))  # (..., P, S)
+    return squared.clamp_min(torch.finfo(squared.dtype).tiny).sqrt()
 
 
 def soft_polyline_distance(points: torch.Tensor, vertices: torch.Tensor,
@@ -69,7 +77,8 @@ def soft_polyline_distance(points: torch.Tensor, vertices: torch.Tensor,
     mask = segment_mask | ~has_segment[..., None]  # keep empty polylines finite, zeroed below
     seg_len = safe_norm(ends - starts) * mask  # (B, ..., S)
     arc_length = seg_len.sum(-1).clamp_min(min_arc_length)  # L, (B, ...)
-    d = point_segment_distances(x_bar, starts, ends) / arc_length[..., None, None]  # (B,...,P,S)
-    logits = (-d / tau).masked_fill(~mask[..., None, :], float("-inf"))
+    bias = torch.zeros_like(seg_len).masked_fill(~mask, float("-inf"))[..., None, :]  # (B,...,1,S)
+    factor = (-1.0 / (tau * arc_length))[..., None, None]  # −1/(τ L), (B, ..., 1, 1)
+    logits = torch.addcmul(bias, point_segment_distances(x_bar, starts, ends), factor)  # −d_s/τ
     dist = -tau * torch.logsumexp(logits, -1)  # (B, ..., P)
     return torch.where(has_segment[..., None], dist, torch.zeros_like(dist))

@@ -14,15 +14,20 @@ outside extension; exact for a box-shaped object whose grid has no margin).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+from typing import NamedTuple, Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
+from sketch2colab.datasets.object_table import ObjectRecord
 from sketch2colab.datasets.rotations import Q2R
 from sketch2colab.datasets.skeleton import BONES, JOINT_NAMES
 from sketch2colab.models.energies.normalization import safe_norm
 from sketch2colab.models.energies.polyline import point_segment_distances
+
+BROADPHASE_SLACK = 1e-3  # metres added to broadphase bounds, so rounding never drops a contact
 
 # Capsule radius (metres) of the bone ending at each joint: rough half-thicknesses of the
 # SMPL neutral body, hand-set (not fitted). The root has no bone.
@@ -48,6 +53,42 @@ class SDFGrid(NamedTuple):
     values: torch.Tensor
     origin: torch.Tensor
     voxel_size: torch.Tensor
+
+
+def sdf_grids_from_records(records: Sequence[Sequence[ObjectRecord | None]],
+                           dtype: torch.dtype = torch.float32,
+                           device: torch.device | str | None = None) -> SDFGrid:
+    """Stack the object table's SDF grids (``meta/objects.parquet``) into a (B, O) SDFGrid.
+
+    The object table stores ``sdf[iz, iy, ix]`` with its ``sdf_origin`` and scalar
+    ``sdf_voxel_size``, the layout :class:`SDFGrid` samples, so the arrays are used as they are.
+
+    Args:
+        records: per clip, its objects' records in slot order; ``None`` or a shorter list pads
+            the slot (a grid of +1 m everywhere; mask it out with ``object_mask``).
+        dtype, device: of the returned tensors.
+
+    Returns:
+        the grids, O = the longest list; every real grid must share one resolution R.
+    """
+    real = [r for clip in records for r in clip if r is not None]
+    if not real:
+        raise ValueError("sdf_grids_from_records needs at least one object record")
+    shape = real[0].sdf.shape
+    if any(r.sdf.shape != shape for r in real):
+        found = sorted({r.sdf.shape for r in real})
+        raise ValueError(f"object SDF grids must share one resolution to be batched, got {found}")
+    slots = max(len(clip) for clip in records)
+    values = np.ones((len(records), slots, *shape), np.float32)  # padding: +1 m (outside)
+    origin = np.zeros((len(records), slots, 3), np.float32)
+    voxel = np.ones((len(records), slots), np.float32)
+    for b, clip in enumerate(records):
+        for o, record in enumerate(clip):
+            if record is not None:
+                values[b, o], origin[b, o] = record.sdf, record.sdf_origin
+                voxel[b, o] = record.sdf_voxel_size
+    return SDFGrid(*(torch.as_tensor(a, dtype=dtype, device=device)
+                     for a in (values, origin, voxel)))
 
 
 def ground_sdf(points: torch.Tensor) -> torch.Tensor:
@@ -112,8 +153,84 @@ def object_sdf(points: torch.Tensor, poses: torch.Tensor, grids: SDFGrid) -> tor
     return dist.reshape(b, o, n, -1)
 
 
+def grid_floor(grids: SDFGrid) -> torch.Tensor:
+    """(B, O) smallest value on each grid's six boundary faces, metres.
+
+    A point outside a grid box gets at least this plus its distance to the box (the outside
+    extension interpolates boundary values only), the bound :func:`nearest_object_sdf` uses.
+    """
+    v = grids.values
+    faces = torch.stack([v[..., 0, :, :].amin((-2, -1)), v[..., -1, :, :].amin((-2, -1)),
+                         v[..., :, 0, :].amin((-2, -1)), v[..., :, -1, :].amin((-2, -1)),
+                         v[..., :, :, 0].amin((-2, -1)), v[..., :, :, -1].amin((-2, -1))], -1)
+    return faces.amin(-1)
+
+
+def nearest_object_sdf(points: torch.Tensor, poses: torch.Tensor, grids: SDFGrid,
+                       reach: torch.Tensor,
+                       object_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """min over objects of their SDF at world points, looked up only where it can be <= reach.
+
+    Exact broadphase: a point outside an object's grid box whose distance to the box plus the
+    grid's boundary floor (:func:`grid_floor`) exceeds its ``reach`` (+ 1 mm slack for
+    rounding) is farther than ``reach`` from that object and is not looked up; points inside
+    the box always are. Skipped entries and padding objects count as +inf, so the result
+    equals ``object_sdf(...).amin(1)`` (value and gradient) wherever that is <= reach, and is
+    > reach elsewhere; the penetration terms only need D <= r.
+
+    Args:
+        points: (B, N, P, 3) world points, metres.
+        poses: (B, O, N, 7).
+        grids: the objects' SDF grids.
+        reach: (P,) metres, per point.
+        object_mask: (B, O) bool, False for padding objects.
+
+    Returns:
+        (B, N, P) metres.
+    """
+    b, o, n = poses.shape[:3]
+    local = world_to_object(points[:, None], poses)  # (B, O, N, P, 3)
+    with torch.no_grad():
+        depth, height, width = grids.values.shape[2:]
+        extent = torch.tensor([width - 1, height - 1, depth - 1], dtype=points.dtype,
+                              device=points.device) * grids.voxel_size[..., None]  # (B, O, 3)
+        lo = grids.origin[:, :, None, None, :]  # (B, O, 1, 1, 3)
+        hi = lo + extent[:, :, None, None, :]
+        gap = safe_norm(local - torch.minimum(torch.maximum(local, lo), hi))  # (B, O, N, P)
+        floor = grid_floor(grids)[:, :, None, None]  # (B, O, 1, 1)
+        near = (gap == 0) | (gap + floor <= reach + BROADPHASE_SLACK)  # inside the box: look up
+        if object_mask is not None:
+            near &= object_mask[:, :, None, None]
+        index = near.nonzero(as_tuple=True)  # row-major: sorted by grid (b, o)
+    dist = torch.full(local.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
+    if index[0].numel():
+        grid = index[0] * o + index[1]  # (K,) flat grid id
+        counts = torch.bincount(grid, minlength=b * o)  # (B·O,)
+        rank = torch.arange(grid.numel(), device=grid.device) - (counts.cumsum(0) - counts)[grid]
+        packed = local.new_zeros(b * o, int(counts.max()), 3)  # (B·O, K_max, 3)
+        packed = packed.index_put((grid, rank), local[index])
+        looked_up = grid_sdf(packed, grids.values.flatten(0, 1), grids.origin.flatten(0, 1),
+                             grids.voxel_size.flatten(0, 1))  # (B·O, K_max)
+        dist = dist.index_put(index, looked_up[grid, rank])
+    return dist.amin(1)
+
+
+@functools.lru_cache(maxsize=8)
+def _bone_sample_weights(samples_per_bone: int) -> np.ndarray:
+    """(21·S, 22) interpolation weights: sample i of bone (p, c) = (1 − f_i) x_p + f_i x_c."""
+    frac = (np.arange(samples_per_bone) + 0.5) / samples_per_bone  # (S,)
+    weights = np.zeros((len(BONES), samples_per_bone, len(JOINT_NAMES)))
+    for bone, (parent, child) in enumerate(BONES):
+        weights[bone, :, parent] = 1.0 - frac
+        weights[bone, :, child] = frac
+    return weights.reshape(-1, len(JOINT_NAMES))
+
+
 def capsule_axis_samples(positions: torch.Tensor, samples_per_bone: int) -> torch.Tensor:
     """Points along every bone axis at fractions (i + ½)/S, S = ``samples_per_bone``.
+
+    One matrix product with fixed interpolation weights (cheaper to differentiate than
+    gathering the bones' end points).
 
     Args:
         positions: (..., 22, 3).
@@ -122,13 +239,9 @@ def capsule_axis_samples(positions: torch.Tensor, samples_per_bone: int) -> torc
     Returns:
         (..., 21·S, 3), bone-major; radii are :func:`capsule_sample_radii`.
     """
-    parent = [p for p, _ in BONES]
-    child = [c for _, c in BONES]
-    frac = (torch.arange(samples_per_bone, dtype=positions.dtype, device=positions.device)
-            + 0.5) / samples_per_bone  # (S,)
-    start, end = positions[..., parent, :], positions[..., child, :]  # (..., 21, 3)
-    points = start[..., None, :] + frac[:, None] * (end - start)[..., None, :]  # (..., 21, S, 3)
-    return points.flatten(-3, -2)
+    weights = torch.as_tensor(_bone_sample_weights(samples_per_bone), dtype=positions.dtype,
+                              device=positions.device)  # (21·S, 22)
+    return weights @ positions  # (21·S, 22) @ (..., 22, 3) -> (..., 21·S, 3)
 
 
 def capsule_sample_radii(samples_per_bone: int, like: torch.Tensor) -> torch.Tensor:

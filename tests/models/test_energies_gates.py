@@ -117,3 +117,40 @@ def test_gates_gradcheck():
     assert torch.autograd.gradcheck(lambda k: time_gate(k, torch.tensor([[True, True]]), 8), (loc,))
     interval = _t([[[[1.5, 6.5]]]]).requires_grad_()
     assert torch.autograd.gradcheck(lambda i: path_gate(i, 8), (interval,))
+
+
+def test_gates_batched_equal_per_clip_loop():
+    b = make_energy_batch(clips=3, num_frames=10)
+    gen = torch.Generator().manual_seed(4)
+    lifted_keys = b["keyposes_3d"] + 0.01 * torch.randn(b["keyposes_3d"].shape, generator=gen,
+                                                        dtype=torch.float64)
+    lifted_paths = (b["lifted_paths"][..., :10, :]
+                    + 0.01 * torch.randn(3, 2, 3, 10, 3, generator=gen, dtype=torch.float64))
+    intervals = torch.rand(3, 2, 3, 2, generator=gen, dtype=torch.float64) * 9
+    mask = torch.tensor([[True, True, False], [True, False, False], [False, False, False]])
+
+    def gates(s):
+        one = {k: v[s] for k, v in b.items()}
+        return (time_gate(one["locations"], mask[s], 10), path_gate(intervals[s], 10),
+                keyframe_quality_gate(lifted_keys[s], one["keyposes_2d"], one["s_2d"],
+                                      one["intrinsics"], one["world_to_camera"]),
+                trajectory_quality_gate(lifted_paths[s], one["s_3d"], 10))
+
+    full = gates(slice(None))
+    for c in range(3):
+        for looped, batched in zip(gates(slice(c, c + 1)), full):
+            torch.testing.assert_close(looped, batched[c:c + 1])
+
+
+def test_savgol_and_effective_weights_gradcheck():
+    gen = torch.Generator().manual_seed(6)
+    series = torch.randn(2, 9, 3, generator=gen, dtype=torch.float64).requires_grad_()
+    for mode in ("interp", "mirror", "nearest"):
+        assert torch.autograd.gradcheck(lambda x: savgol_smooth(x, 7, 2, mode), (series,))
+    gate = torch.rand(1, 6, generator=gen, dtype=torch.float64).requires_grad_()
+    quality = torch.rand(1, 2, 1, 22, generator=gen, dtype=torch.float64).requires_grad_()
+    frames = torch.tensor([[4, 1]])
+    assert torch.autograd.gradcheck(lambda g, q: keyframe_weights_2d(g, frames, q), (gate, quality))
+    path = torch.rand(1, 1, 2, 6, generator=gen, dtype=torch.float64).requires_grad_()
+    tr_quality = torch.rand(1, 1, 2, 6, generator=gen, dtype=torch.float64).requires_grad_()
+    assert torch.autograd.gradcheck(trajectory_weights_2d, (path, tr_quality))

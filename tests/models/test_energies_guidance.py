@@ -78,3 +78,20 @@ def test_config_validation_names_the_bad_value():
     assert (cfg.tau_seg, cfg.m_cnt, cfg.m_sp, cfg.delta, cfg.lambda_sp) == (0.02, 0.01, 0.04,
                                                                              0.02, 0.5)
     assert (cfg.lambda_key_max, cfg.lambda_tr_max, cfg.lambda_phys_max) == (1.0, 1.0, 0.1)
+
+
+def test_gradcheck_time_weights_total_and_clip():
+    t = _t([0.15, 0.55, 0.9]).requires_grad_()
+    assert torch.autograd.gradcheck(lambda x: torch.stack(time_weights(x)), (t,))
+    gen = torch.Generator().manual_seed(7)
+    terms = torch.rand(len(TERM_NAMES), 3, generator=gen, dtype=torch.float64).requires_grad_()
+    gate = _t([0.3, 1.2, 0.8]).requires_grad_()
+    cfg = EnergyConfig(lambda_key_3d=2.0, lambda_int=1.5)
+
+    def total(values, times, contact_gate):
+        return total_energy(dict(zip(TERM_NAMES, values)), times, cfg, contact_gate)
+
+    assert torch.autograd.gradcheck(total, (terms, t, gate))
+    field = torch.randn(2, 3, 4, generator=gen, dtype=torch.float64) * 3.0  # norms above 5
+    field[1] *= 0.05  # and one below: passed through unchanged
+    assert torch.autograd.gradcheck(lambda f: clip_per_clip_norm(f, 5.0), (field.requires_grad_(),))

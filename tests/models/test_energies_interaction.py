@@ -96,3 +96,70 @@ def test_gradcheck_contact_spacing_and_surface():
     pairs = torch.tensor([[[0, 20, 0]]])
     assert torch.autograd.gradcheck(
         lambda p: joint_surface_distances(p, b["object_poses"], grids, pairs), (pos,))
+
+
+def test_zero_on_ground_truth_where_expected():
+    b = make_energy_batch(clips=2, num_frames=4)
+    s_3d = b["s_3d"]
+    # contact pairs exactly at the margin: d = m_cnt · s_3D -> ψ_δ(0) = 0
+    at_margin = (0.01 * s_3d).view(2, 1, 1).expand(2, 3, 4)
+    assert torch.equal(contact_energy(at_margin, torch.ones(2, 3, 4, dtype=torch.bool), s_3d),
+                       torch.zeros(2, dtype=torch.float64))
+    # the factory's two people stand 1.2 m apart: no hand–hand or pelvis spacing violation
+    pairs = torch.tensor([[[0, 20, 1, 20], [0, 21, 1, 21], [0, 0, 1, 0]]]).expand(2, 3, 4)
+    d = joint_joint_distances(b["positions"], pairs)
+    assert torch.equal(spacing_energy(d, torch.ones_like(d, dtype=torch.bool), s_3d),
+                       torch.zeros(2, dtype=torch.float64))
+
+
+def test_pair_distances_batched_equal_per_clip_loop():
+    b = make_energy_batch(clips=3, num_frames=4)
+    grids = SDFGrid(b["sdf_values"], b["sdf_origin"], b["sdf_voxel"])
+    anchor_pairs = torch.tensor([[[0, 20, 0, 1], [1, 21, 0, 3]], [[1, 20, 0, 0], [0, 0, 0, 9]],
+                                 [[0, 15, 0, 2], [1, 11, 0, 4]]])
+    joint_pairs = torch.tensor([[[0, 20, 1, 21]], [[1, 0, 0, 15]], [[0, 10, 1, 11]]])
+    surface_pairs = torch.tensor([[[0, 20, 0]], [[1, 21, 0]], [[0, 0, 0]]])
+    full = (joint_anchor_distances(b["positions"], b["anchors"], anchor_pairs),
+            joint_joint_distances(b["positions"], joint_pairs),
+            joint_surface_distances(b["positions"], b["object_poses"], grids, surface_pairs))
+    for c in range(3):
+        s = slice(c, c + 1)
+        one = (joint_anchor_distances(b["positions"][s], b["anchors"][s], anchor_pairs[s]),
+               joint_joint_distances(b["positions"][s], joint_pairs[s]),
+               joint_surface_distances(b["positions"][s], b["object_poses"][s],
+                                       SDFGrid(*(g[s] for g in grids)), surface_pairs[s]))
+        for looped, batched in zip(one, full):
+            torch.testing.assert_close(looped, batched[s])
+
+
+def test_gradcheck_huber_and_ctmc_gate():
+    r = _t([-0.05, -0.013, 0.004, 0.017, 0.031]).requires_grad_()  # both branches, both signs
+    assert torch.autograd.gradcheck(lambda x: huber(x, 0.02), (r,))
+    pi = _t([[0.2, 0.5, 0.3], [0.6, 0.1, 0.3]]).requires_grad_()
+    weights = _t([1.5, 0.7]).requires_grad_()
+    assert torch.autograd.gradcheck(lambda p, w: ctmc_contact_gate(p, w[0], w[1]), (pi, weights))
+
+
+def test_gradcheck_contact_and_spacing_through_pair_distances():
+    # E_cnt and E_sp as functions of the decoded joints and anchors (what guidance differentiates)
+    b = make_energy_batch(clips=1, num_frames=3)
+    gen = torch.Generator().manual_seed(5)
+    pos = b["positions"] + 0.01 * torch.randn(b["positions"].shape, generator=gen,
+                                              dtype=torch.float64)
+    pos[0, 1, :, 20] = pos[0, 0, :, 20] + _t([0.006, 0.003, -0.002])  # hands 7 mm apart
+    pos = pos.requires_grad_()
+    anchors = b["anchors"].clone()
+    anchors[0, 0, :, 8] = b["positions"][0, 0, :, 20] + _t([0.004, 0.002, -0.003])
+    anchors = anchors.requires_grad_()
+    anchor_pairs = torch.tensor([[[0, 20, 0, 8], [1, 21, 0, 9]]])
+    hand_pairs = torch.tensor([[[0, 20, 0, 21], [0, 20, 1, 20]]])  # 2nd pair: two people
+    active = torch.ones(1, 2, 3, dtype=torch.bool)
+
+    def energies(p, a):
+        contact = contact_energy(joint_anchor_distances(p, a, anchor_pairs), active, b["s_3d"])
+        spacing = spacing_energy(joint_joint_distances(p, hand_pairs), active, b["s_3d"])
+        return torch.cat([contact, spacing])
+
+    values = energies(pos, anchors)
+    assert (values > 0).all()  # both terms active, so the check sees non-zero gradients
+    assert torch.autograd.gradcheck(energies, (pos, anchors))

@@ -1,12 +1,14 @@
 """Keyframe and trajectory energies, Eqs. (S22)–(S25)."""
 
+import math
+
 import pytest
 import torch
 
 from factories import make_energy_batch
 from sketch2colab.models.energies import (
     EnergyConfig, gather_trajectory_joints, keyframe_energy_2d, keyframe_energy_3d,
-    trajectory_energy_2d, trajectory_energy_3d,
+    keyframe_frame_index, trajectory_energy_2d, trajectory_energy_3d,
 )
 
 
@@ -121,3 +123,64 @@ def test_gradcheck(energy):
     start = (b["positions"] + 0.03 * torch.randn(b["positions"].shape, generator=gen,
                                                  dtype=torch.float64)).requires_grad_()
     assert torch.autograd.gradcheck(lambda p: energy(b, p), (start,))
+
+
+def test_keyframe_energy_2d_uses_the_projected_decoded_joint():
+    # S22 read as ‖(Π_cam(p_ν(k)) − K_2D[k]) / s_2D‖²: moving the *decoded* joint by 10 cm along
+    # world x at depth 6 − z moves its projection by 500 · 0.1 / (6 − z) px.
+    b = make_energy_batch(clips=1)
+    frame = keyframe_frame_index(b["locations"], b["positions"].shape[2])[0, 1].item()
+    positions = b["positions"].clone()
+    depth = 6.0 - positions[0, 0, frame, 20, 2].item()
+    positions[0, 0, frame, 20, 0] += 0.1
+    z = 2 * 2 * 22  # two real keyframes x 2 humans x 22 joints, all weights 1
+    expected = (500.0 * 0.1 / depth / 300.0) ** 2 / z
+    assert _key2d(b, positions=positions).item() == pytest.approx(expected)
+    b["keyposes_3d"] = b["keyposes_3d"] + 1.0  # the lifted proxies do not enter E_key^2D
+    assert _key2d(b, positions=positions).item() == pytest.approx(expected)
+
+
+def _single_trajectory_batch(vertices, valid_segments, interval):
+    """One human, only the pelvis trajectory real, drawn as ``vertices`` (pixels)."""
+    b = make_energy_batch(clips=1, num_frames=16, humans=1)
+    polylines = torch.zeros_like(b["polylines"])
+    polylines[0, 0, 0, :len(vertices)] = torch.tensor(vertices, dtype=torch.float64)
+    b["polylines"] = polylines
+    b["segment_mask"][:] = False
+    b["segment_mask"][0, 0, 0, :valid_segments] = True
+    b["trajectory_mask"][0, 0, 1:] = False
+    b["intervals"] = torch.tensor([[[interval, [0.0, 15.0], [0.0, 15.0]]]], dtype=torch.float64)
+    return b
+
+
+def _tr2d_weighted(b, positions, weight, cfg=EnergyConfig()):
+    weights = torch.full((1, 1, 3, 16), weight, dtype=torch.float64)
+    return trajectory_energy_2d(positions, b["joints"], b["polylines"], b["segment_mask"],
+                                b["intervals"], b["trajectory_mask"], weights, b["s_2d"],
+                                b["intrinsics"], b["world_to_camera"], cfg)
+
+
+def test_trajectory_energy_2d_hand_computed():
+    # factory camera: f = 500 px, c = 256, at (0, 1, 6) looking along −Z, so (x, y, z) projects
+    # to (256 + 500 x / (6 − z), 256 + 500 (1 − y) / (6 − z)).
+    # The pelvis at frame 3 projects to (276, 316) px: 30 px below the 200 px segment
+    # (176, 286)-(376, 286); s_2D = 300 -> d = (30/300) / (200/300) = 0.15 (S20); one valid
+    # segment, so the log-sum-exp of (S21) is exact even at τ_seg = 0.02
+    b = _single_trajectory_batch([[176.0, 286.0], [376.0, 286.0]], 1, [3.0, 3.0])
+    positions = b["positions"].clone()
+    positions[0, 0, 3, 0] = torch.tensor([0.2, 0.4, 1.0], dtype=torch.float64)
+    assert _tr2d_weighted(b, positions, 0.5).item() == pytest.approx(0.5 * 0.15**2)
+    # frame 4 joins the interval with the pelvis on the segment: Z = 2, its term is 0
+    b["intervals"][0, 0, 0] = torch.tensor([3.0, 4.0], dtype=torch.float64)
+    positions[0, 0, 4, 0] = torch.tensor([0.2, 0.7, 1.0], dtype=torch.float64)  # (276, 286) px
+    assert _tr2d_weighted(b, positions, 0.5).item() == pytest.approx(0.5 * 0.15**2 / 2)
+
+
+def test_trajectory_energy_2d_two_segment_soft_min_hand_computed():
+    # add the segment (376, 286)-(376, 486): L = 400 px, the point is 30 and 100 px away
+    b = _single_trajectory_batch([[176.0, 286.0], [376.0, 286.0], [376.0, 486.0]], 2, [3.0, 3.0])
+    positions = b["positions"].clone()
+    positions[0, 0, 3, 0] = torch.tensor([0.2, 0.4, 1.0], dtype=torch.float64)
+    d1, d2, tau = 30.0 / 400.0, 100.0 / 400.0, 0.02
+    dist = -tau * math.log(math.exp(-d1 / tau) + math.exp(-d2 / tau))
+    assert _tr2d_weighted(b, positions, 1.0).item() == pytest.approx(dist**2)

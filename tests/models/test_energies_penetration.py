@@ -5,11 +5,14 @@ import pytest
 import torch
 
 from factories import make_box_asset, make_energy_batch
-from sketch2colab.datasets.rotations import A2Q
+from sketch2colab.datasets.object_table import build_object_record
+from sketch2colab.datasets.rotations import A2Q, Q2R
 from sketch2colab.models.energies import (
     BONE_RADII, EnergyConfig, SDFGrid, capsule_axis_samples, capsule_body_sdf, grid_sdf,
-    object_sdf, penetration_energy, sample_object_surface, world_to_object,
+    object_sdf, penetration_energy, sample_object_surface, sdf_grids_from_records,
+    world_to_object,
 )
+from sketch2colab.models.energies.sdf import capsule_sample_radii, nearest_object_sdf
 
 
 def _t(x):
@@ -163,3 +166,103 @@ def test_gradcheck():
         return penetration_energy(pos, b["s_3d"], q, b["object_points"], _grids(b))
 
     assert torch.autograd.gradcheck(energy, (free, poses))
+
+
+def test_sdf_grid_from_the_ingest_object_table_record():
+    # the 0.6 x 0.4 x 0.4 box as ingest stores it: R = 17 puts a grid point on the box centre
+    record = build_object_record(make_box_asset(), resolution=17, padding=0.05)
+    grids = sdf_grids_from_records([[record], [None, record]], dtype=torch.float64)
+    assert grids.values.shape == (2, 2, 17, 17, 17)
+    assert grids.voxel_size[0, 0].item() == pytest.approx(0.7 / 16)
+    # centre: 0.2 m inside; 0.1 m up: 0.1 m inside; 5 cm above the top face: 0.05 m outside
+    # (the box SDF is linear along y between the grid points used, so trilinear is exact)
+    points = _t([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.25, 0.0]])
+    pose = _t([1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0]).view(1, 1, 1, 7)  # translated, no rotation
+    world = (points + pose[0, 0, 0, :3]).view(1, 1, 3, 3)
+    d = object_sdf(world, pose, SDFGrid(*(g[:1, :1] for g in grids)))
+    assert torch.allclose(d[0, 0, 0], _t([-0.2, -0.1, 0.05]), atol=1e-5)
+    padded = object_sdf(world, pose, SDFGrid(*(g[1:, :1] for g in grids)))
+    assert (padded > 0.9).all()  # a padding slot is far outside everywhere
+    with pytest.raises(ValueError, match="share one resolution"):
+        sdf_grids_from_records([[record, build_object_record(make_box_asset(), resolution=5)]])
+
+
+def test_gradcheck_sdf_fields():
+    values, origin, voxel = _unit_box_grid()
+    points = _t([[[0.13, -0.21, 0.37], [0.61, 0.07, -0.33], [1.7, 0.2, 0.1]]]).requires_grad_()
+    assert torch.autograd.gradcheck(lambda p: grid_sdf(p, values, origin, voxel), (points,))
+    pos = torch.zeros(22, 3, dtype=torch.float64)
+    pos[:, 0] = torch.arange(22, dtype=torch.float64) * 0.3
+    pos[:, 1] = torch.linspace(0.0, 0.5, 22, dtype=torch.float64)
+    pos = pos.requires_grad_()
+    queries = (pos[[4, 18]].detach() + _t([[0.05, 0.11, 0.02], [0.07, -0.03, 0.04]])).requires_grad_()
+    assert torch.autograd.gradcheck(capsule_body_sdf, (queries, pos))
+
+
+def _brute_force_penetration(pos, s_3d, poses, points, grids, cfg=EnergyConfig()):
+    """S30 without any broadphase: every sample against every object grid and every bone."""
+    samples = capsule_axis_samples(pos, cfg.capsule_samples)  # (B, H, N, M, 3)
+    radii = capsule_sample_radii(cfg.capsule_samples, pos)
+    b, h, n, m, _ = samples.shape
+    per_object = object_sdf(samples.transpose(1, 2).reshape(b, n, h * m, 3), poses, grids)
+    scene = torch.minimum(samples[..., 1], per_object.amin(1).reshape(b, n, h, m).transpose(1, 2))
+    scale = s_3d.view(-1, 1, 1, 1)
+    total = ((radii - scene) / scale).clamp_min(0).square().flatten(1).sum(1)
+    depth = capsule_body_sdf(samples, pos.roll(1, dims=1)) - radii
+    total = total + cfg.lambda_hh * (-depth / scale).clamp_min(0).square().flatten(1).sum(1)
+    world = points[:, :, None] @ Q2R(poses[..., 3:]).transpose(-1, -2) + poses[..., None, :3]
+    total = total + (-world[..., 1] / scale).clamp_min(0).square().flatten(1).sum(1)
+    return total / (n * (h * m + points.shape[1] * points.shape[2]))
+
+
+def test_broadphase_equals_brute_force_with_gradients():
+    # three clips: bodies overlapping and touching the box, bodies apart, a box sunk in the
+    # floor; the broadphase must give the brute-force values and gradients
+    b = make_energy_batch(clips=3, num_frames=3)
+    gen = torch.Generator().manual_seed(8)
+    pos, poses = _apart_and_lifted(b)
+    pos[0, 1] = pos[0, 0] + _t([0.09, 0.02, 0.05])  # clip 0: overlapping bodies
+    poses[0, 0, :, :3] = pos[0, 0, :, 20] + _t([0.25, 0.0, 0.0])  # box at human 0's hand
+    poses[2, 0, :, 1] = 0.15  # clip 2: box 5 cm into the floor
+    pos = (pos + 0.01 * torch.randn(pos.shape, generator=gen, dtype=torch.float64)).requires_grad_()
+    poses = poses.requires_grad_()
+    grids = _grids(b)
+    fast = penetration_energy(pos, b["s_3d"], poses, b["object_points"], grids)
+    slow = _brute_force_penetration(pos, b["s_3d"], poses, b["object_points"], grids)
+    assert (fast[[0, 2]] > 0).all() and fast[1].item() == 0.0
+    torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-15)
+    grads = torch.autograd.grad(fast.sum(), (pos, poses))
+    expected = torch.autograd.grad(slow.sum(), (pos, poses))
+    for got, want in zip(grads, expected):
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-13)
+
+
+def test_nearest_object_sdf_is_exact_within_reach():
+    b = make_energy_batch(clips=2, num_frames=2, objects=2)
+    grids = _grids(b)
+    gen = torch.Generator().manual_seed(9)
+    centre = b["object_poses"][:, :1, :, None, :3]  # (B, 1, N, 1, 3) object 0's centre
+    points = (centre + 0.6 * torch.randn(2, 1, 2, 400, 3, generator=gen, dtype=torch.float64))[:, 0]
+    reach = torch.full((400,), 0.05, dtype=torch.float64)
+    mask = torch.tensor([[True, True], [True, False]])
+    fast = nearest_object_sdf(points, b["object_poses"], grids, reach, mask)
+    slow = object_sdf(points, b["object_poses"], grids).masked_fill(~mask[:, :, None, None],
+                                                                      float("inf")).amin(1)
+    within = slow <= 0.05
+    assert within.any() and (~within).any()
+    torch.testing.assert_close(fast[within], slow[within])
+    assert (fast[~within] > 0.05).all()
+
+
+def test_human_human_term_hand_computed_on_collapsed_bodies():
+    # every joint of body 0 at c0 and of body 1 at c1, 0.15 m apart and 2 m up: every bone is a
+    # point, so D_body^(1)(c0) = 0.15 − max r_bone = 0.05 and a sample sphere of radius r
+    # sinks r − 0.05 into the other body (S = 1 sample per bone, both directions)
+    pos = torch.zeros(1, 2, 1, 22, 3, dtype=torch.float64)
+    pos[..., 1] = 2.0
+    pos[0, 1, ..., 0] = 0.15
+    s_3d = _t([0.5])
+    cfg = EnergyConfig(capsule_samples=1)
+    depths = [r - 0.05 for r in BONE_RADII.values() if r > 0.05]
+    expected = 2 * sum((d / 0.5) ** 2 for d in depths) / (1 * 2 * 21)
+    assert penetration_energy(pos, s_3d, cfg=cfg).item() == pytest.approx(expected)

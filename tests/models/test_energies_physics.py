@@ -89,9 +89,17 @@ def test_zero_on_ground_truth_where_expected_and_batched_equals_looped():
 def test_gradcheck():
     b = make_energy_batch(clips=1, num_frames=5, humans=1)
     pos = b["positions"].clone()
-    pos[..., 1] -= pos[..., 1].amin() + 0.001  # feet slightly below the floor: stance, E_gnd
+    pos[..., 1] -= pos[..., 1].amin() + 0.001  # feet slightly below the floor: E_gnd
+    frames = torch.arange(5, dtype=torch.float64)[:, None]
+    pos[0, 0, :, list(FOOT_CONTACT_JOINTS), 1] = -0.001 + 0.0004 * frames  # stance: low, slow in y
     pos = pos.requires_grad_()
     rot = b["rotations_6d"].clone().requires_grad_()
+    assert foot_skating_energy(pos, b["s_3d"]).item() > 0  # some stance, so gradients exist
     assert torch.autograd.gradcheck(lambda p: foot_skating_energy(p, b["s_3d"]), (pos,))
-    assert torch.autograd.gradcheck(lambda p: ground_energy(p, b["s_3d"]), (pos,))
+    anchors = b["anchors"].clone()
+    anchors[..., 1] -= anchors[..., 1].amin() + 0.02  # the lowest anchors 2 cm under the floor
+    anchors = anchors.requires_grad_()
+    support = torch.ones(anchors.shape[0], anchors.shape[1], anchors.shape[3], dtype=torch.bool)
+    assert torch.autograd.gradcheck(lambda p, a: ground_energy(p, b["s_3d"], a, support),
+                                    (pos, anchors))
     assert torch.autograd.gradcheck(lambda p, r: smoothness_energy(p, b["s_3d"], r), (pos, rot))

@@ -90,3 +90,18 @@ def test_gradcheck_in_point_and_vertices(dim):
     scale = _t([1.3, 0.7]).requires_grad_()
     assert torch.autograd.gradcheck(
         lambda p, v, s: soft_polyline_distance(p, v, mask, s, 0.02), (points, vertices, scale))
+
+
+def test_batched_equals_per_polyline_loop():
+    gen = torch.Generator().manual_seed(2)
+    points = torch.rand(3, 2, 6, 2, generator=gen, dtype=torch.float64) * 100  # (B, Jt, P, 2)
+    vertices = torch.rand(3, 2, 7, 2, generator=gen, dtype=torch.float64) * 100
+    mask = torch.rand(3, 2, 6, generator=gen) > 0.3
+    mask[2, 1] = False  # an empty polyline
+    scale = _t([120.0, 80.0, 100.0])
+    full = soft_polyline_distance(points, vertices, mask, scale, 0.02)
+    for c in range(3):
+        for j in range(2):
+            one = soft_polyline_distance(points[c:c + 1, j], vertices[c:c + 1, j],
+                                         mask[c:c + 1, j], scale[c:c + 1], 0.02)
+            torch.testing.assert_close(one[0], full[c, j])
