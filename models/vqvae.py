@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
 from torch import nn
 from vector_quantize_pytorch import ResidualVQ
@@ -139,10 +140,14 @@ class MotionVQVAE(nn.Module):
         self.type_embed_lat = nn.Embedding(3, c.latent_dim)
         self.encoder = _temporal_stack(c.width, c.latent_dim, c.width, c.res_blocks, c.num_down, up=False)
         self.enc_mixer = EntityMixer(c.latent_dim, c.entity_heads)
+        # Codebook statistics are all-reduced across DDP ranks. Decided here, per model: the
+        # library's own default caches the first answer of its process (functools.cache).
+        distributed = dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
         self.quantizer = ResidualVQ(
             dim=c.latent_dim, codebook_size=tuple(c.codebook_sizes), num_quantizers=c.num_levels,
             decay=c.codebook_decay, commitment_weight=c.commitment_weight, kmeans_init=c.kmeans_init,
-            kmeans_iters=c.kmeans_iters, dead_code_threshold_ratio=c.dead_code_ratio)
+            kmeans_iters=c.kmeans_iters, dead_code_threshold_ratio=c.dead_code_ratio,
+            sync_codebook=distributed)
         self.dec_mixer = EntityMixer(c.latent_dim, c.entity_heads)
         self.decoder = _temporal_stack(c.latent_dim, c.width, c.width, c.res_blocks, c.num_down, up=True)
         self.out_human = nn.Linear(c.width, HUMAN_WIDTH)
@@ -170,9 +175,18 @@ class MotionVQVAE(nn.Module):
         """
         b, t, v, d = latents.shape
         token_mask = mask[:, None].expand(b, t, v).reshape(b, t * v)
-        z, indices, commit, codes = self.quantizer(latents.reshape(b, t * v, d), mask=token_mask,
-                                                   return_all_codes=True)
-        codes = codes * token_mask[None, ..., None].to(codes.dtype)
+        # Each level's output is captured as it is produced: the library's return_all_codes looks
+        # codes up after the call, when a training step's EMA update or dead-code replacement has
+        # already moved the codebook, and would then break z = sum of levels.
+        levels: list[torch.Tensor] = []
+        hooks = [layer.register_forward_hook(lambda _mod, _inp, out: levels.append(out[0].detach()))
+                 for layer in self.quantizer.layers]
+        try:
+            z, indices, commit = self.quantizer(latents.reshape(b, t * v, d), mask=token_mask)
+        finally:
+            for hook in hooks:
+                hook.remove()
+        codes = torch.stack(levels) * token_mask[None, ..., None].to(latents.dtype)  # (L, B, T*V, d)
         return {"z": z.reshape(b, t, v, d), "codes": codes.reshape(-1, b, t, v, d),
                 "indices": indices.reshape(b, t, v, -1), "commit_loss": commit.sum()}
 

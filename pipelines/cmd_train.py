@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 from sketch2colab.pipelines.training.experiment import STAGES, load_experiment, run_stage
 
@@ -27,7 +28,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     config = load_experiment(args.config, args.overrides)
     metrics = run_stage(args.stage, config, args.device, args.resume)
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only rank 0 reports
+        return 0
     out_dir = getattr(config, args.stage).train.out_dir
+    print(STAGES[args.stage].describe(metrics))
     print(json.dumps({k: round(v, 4) for k, v in metrics.items()}))
-    print(f"wrote {out_dir}")
+    print(f"wrote {out_dir} (val figures per evaluation in {out_dir}/metrics.csv)")
     return 0

@@ -470,3 +470,30 @@ def make_still_clip(num_frames: int = 60, humans: int = 2, objects: int = 1, fps
     return MotionClip(clip_id=clip_id, source_id=clip_id, positions=positions, rotations_6d=rotations,
                       fps=fps, object_poses=poses, object_anchors=anchors,
                       object_names=(asset.name,) * objects, dataset="factory")
+
+
+def make_training_chain(root, sequences: int = 10, clip_frames: int = 32, seed: int = 0) -> dict:
+    """Motion and storyboard shard folders made by the real stages: ``s2c synth`` (CORE4D format)
+    -> ``s2c ingest`` -> ``s2c storyboard``, for the training tests.
+
+    Clips are ``clip_frames`` long with stride ``clip_frames`` (storyboards describe whole clips,
+    so align-stage windows equal clips). Ten sequences is the fewest for which the paper's
+    80/5/15 split gives a non-empty val split (one sequence).
+
+    Returns:
+        ``{"motion": Path, "storyboard": Path}``.
+    """
+    from pathlib import Path
+
+    from sketch2colab.pipelines.cli import main
+
+    root = Path(root)
+    raw, motion, sb_dir = root / "raw", root / "motion", root / "storyboard"
+    steps = (["synth", "--out", str(raw), "--clips", str(sequences), "--seed", str(seed), "--format", "core4d"],
+             ["ingest", "--source", "core4d", "--root", str(raw / "core4d"), "--out", str(motion),
+              "--clip-frames", str(clip_frames), "--stride", str(clip_frames), "--seed", str(seed)],
+             ["storyboard", "--motion", str(motion), "--out", str(sb_dir), "--seed", str(seed)])
+    for argv in steps:
+        if main(argv) != 0:
+            raise RuntimeError(f"s2c {' '.join(argv)} failed")
+    return {"motion": motion, "storyboard": sb_dir}

@@ -125,8 +125,9 @@ def storyboard_arrays(sb: Storyboard, clip: MotionClip, cfg: DataConfig, max_hum
 
 
 def _raw_features(clip: MotionClip) -> tuple[np.ndarray, np.ndarray]:
-    hum = human_features(torch.from_numpy(clip.positions), torch.from_numpy(clip.rotations_6d), clip.fps)
-    obj = object_features(torch.from_numpy(clip.object_poses), torch.from_numpy(clip.object_anchors))
+    # torch.tensor copies: clip arrays read from shards are read-only
+    hum = human_features(torch.tensor(clip.positions), torch.tensor(clip.rotations_6d), clip.fps)
+    obj = object_features(torch.tensor(clip.object_poses), torch.tensor(clip.object_anchors))
     return hum.numpy(), obj.numpy()
 
 

@@ -12,7 +12,8 @@ steps see the same batches and produce the same losses as an uninterrupted run.
 
 Layout of ``out_dir``::
 
-    metrics.csv                       step, split, name, value (one row per scalar)
+    metrics.csv                       step, split, name, value (one row per scalar; splits
+                                      train, val, and time: elapsed_s at each evaluation)
     events/                           TensorBoard events (when tensorboard is installed)
     checkpoints/step-000100/          model.safetensors, ema.safetensors, state.pt,
                                       config.json (+ whatever the stage adds)
@@ -24,7 +25,9 @@ from __future__ import annotations
 import copy
 import csv
 import json
+import math
 import os
+import shutil
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass
@@ -43,11 +46,20 @@ from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.pipelines.training.data import ResumableSampler
 
 LATEST = "latest.json"
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation and bookkeeping of one training stage (Supp. S4.2 values in paper.toml)."""
+    """Optimisation and bookkeeping of one training stage (Supp. S4.2 values in paper.toml).
+
+    The learning rate warms up linearly over ``warmup_steps``, then stays at ``lr``
+    (``lr_schedule = "constant"``) or follows a half cosine down to ``lr_final_ratio * lr`` at
+    ``steps`` (``"cosine"``; resuming with another ``steps`` reshapes the rest of that curve).
+    ``max_minutes`` > 0 stops the run after that much wall-clock time
+    in the training loop (evaluation and checkpoint at the step reached); ``--resume``
+    continues it to ``steps``.
+    """
 
     out_dir: str = "runs/tiny/stage"
     steps: int = 200
@@ -64,6 +76,9 @@ class TrainConfig:
     seed: int = 0
     amp: bool = True
     num_workers: int = 0
+    max_minutes: float = 0.0
+    lr_schedule: str = "constant"
+    lr_final_ratio: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "log_every", "eval_every", "checkpoint_every"):
@@ -74,6 +89,12 @@ class TrainConfig:
                               f"{self.lr}, {self.weight_decay}, {self.warmup_steps}, {self.grad_clip}")
         if not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"train.ema_decay must be in [0, 1) (0 disables EMA), got {self.ema_decay}")
+        if self.max_minutes < 0:
+            raise ConfigError(f"train.max_minutes must be >= 0 (0 = no limit), got {self.max_minutes}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"train.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if not 0.0 <= self.lr_final_ratio <= 1.0:
+            raise ConfigError(f"train.lr_final_ratio must be in [0, 1], got {self.lr_final_ratio}")
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
 
 
@@ -117,12 +138,12 @@ class ModelEMA:
             e.copy_(b)
 
 
-def _dist_info() -> tuple[int, int]:
-    """(rank, world size) from torchrun's environment; initialises the process group."""
+def _dist_info(device_name: str) -> tuple[int, int]:
+    """(rank, world size) from torchrun's environment; initialises the process group
+    (NCCL for ``--device cuda``, gloo on CPU)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not dist.is_initialized():
-        backend = "nccl" if torch.cuda.is_available() and os.environ.get("S2C_DEVICE", "cpu") == "cuda" else "gloo"
-        dist.init_process_group(backend)
+        dist.init_process_group("nccl" if device_name == "cuda" and torch.cuda.is_available() else "gloo")
     return (dist.get_rank(), world) if world > 1 else (0, 1)
 
 
@@ -150,7 +171,6 @@ def save_training_state(folder: Path, stage: Stage, model: nn.Module, ema: Model
                 "ema_updates": ema.updates if ema else 0, "rng": _rng_state(device)}, tmp / "state.pt")
     stage.save_checkpoint(ema.module if ema is not None else model, tmp)
     if folder.exists():
-        import shutil
         shutil.rmtree(folder)
     tmp.rename(folder)
     atomic_write_json(folder.parent.parent / LATEST,
@@ -218,6 +238,17 @@ class MetricLog:
             for name, value in values.items():
                 self.writer.add_scalar(f"{split}/{name}", float(value), step)
 
+    def last(self, split: str) -> dict[str, float]:
+        """The scalars of ``split`` logged at its latest step ({} when none)."""
+        if not self.enabled or not self.path.is_file():
+            return {}
+        with self.path.open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r["split"] == split]
+        if not rows:
+            return {}
+        step = max(int(r["step"]) for r in rows)
+        return {r["name"]: float(r["value"]) for r in rows if int(r["step"]) == step}
+
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()
@@ -240,18 +271,59 @@ def _autocast(device: torch.device, enabled: bool):
     return nullcontext()
 
 
+def lr_factor(step: int, cfg: TrainConfig) -> float:
+    """Multiplier of ``cfg.lr`` for optimiser step ``step`` (0-based): warm-up, then the schedule."""
+    warm = max(cfg.warmup_steps, 1)
+    if step + 1 < warm or cfg.lr_schedule == "constant":
+        return min(1.0, (step + 1) / warm)
+    progress = min(1.0, (step + 1 - warm) / max(cfg.steps - warm, 1))
+    return cfg.lr_final_ratio + (1.0 - cfg.lr_final_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
 def _optimizer(model: nn.Module, cfg: TrainConfig) -> tuple[torch.optim.Optimizer, Any]:
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
-    warm = max(cfg.warmup_steps, 1)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warm))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
     return opt, sched
 
 
+@dataclass
+class _Run:
+    """What the training loop carries: the stage, the model (and its DDP wrapper), the optimiser,
+    loaders, the metric log, where it runs and when it started."""
+
+    stage: Stage
+    net: nn.Module
+    model: nn.Module
+    ema: ModelEMA | None
+    optimizer: torch.optim.Optimizer
+    scheduler: Any
+    train_loader: DataLoader
+    val_loader: DataLoader | None
+    log: MetricLog
+    device: torch.device
+    rank: int
+    world: int
+    started: float
+
+    def out_of_time(self) -> bool:
+        """True once ``max_minutes`` have passed (rank 0's clock decides for every rank)."""
+        limit = self.stage.train.max_minutes
+        if limit <= 0:
+            return False
+        flag = torch.tensor(float(time.monotonic() - self.started > 60.0 * limit), device=self.device)
+        if self.world > 1:
+            dist.broadcast(flag, src=0)  # NCCL needs the flag on the rank's GPU, hence device=
+        return bool(flag)
+
+
 def fit(stage: Stage, device_name: str = "cpu", resume: bool = False) -> dict[str, float]:
-    """Train ``stage`` for ``stage.train.steps`` steps; returns the last evaluation's metrics."""
+    """Train ``stage`` to ``stage.train.steps`` steps (or ``max_minutes``); returns the last val metrics.
+
+    A run that is already complete trains nothing and returns the val metrics it logged last.
+    """
     cfg, out_dir = stage.train, Path(stage.train.out_dir)
-    rank, world = _dist_info()
+    rank, world = _dist_info(device_name)
     device = resolve_device(device_name)
     if device.type == "cuda":
         torch.cuda.set_device(device)
@@ -272,71 +344,78 @@ def fit(stage: Stage, device_name: str = "cpu", resume: bool = False) -> dict[st
     val_loader = stage.build_loader("val") if rank == 0 else None
     net = nn.parallel.DistributedDataParallel(model) if world > 1 else model
     log = MetricLog(out_dir, step, enabled=rank == 0)
-    metrics = _loop(stage, net, model, ema, optimizer, scheduler, train_loader, val_loader, log,
-                    step, device, rank, world)
+    run = _Run(stage, net, model, ema, optimizer, scheduler, train_loader, val_loader, log, device,
+               rank, world, time.monotonic())
+    metrics = _loop(run, step) or log.last("val")
     log.close()
     if world > 1:
         dist.barrier()
     return metrics
 
 
-def _loop(stage: Stage, net: nn.Module, model: nn.Module, ema: ModelEMA | None, optimizer, scheduler,
-          train_loader: DataLoader, val_loader: DataLoader | None, log: MetricLog, step: int,
-          device: torch.device, rank: int, world: int) -> dict[str, float]:
-    cfg = stage.train
-    per_epoch = len(train_loader)
+def _train_step(run: _Run, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+    """One optimiser step: forward (autocast on CUDA), backward, clip, AdamW, LR schedule, EMA."""
+    cfg = run.stage.train
+    run.net.train()
+    with _autocast(run.device, cfg.amp):
+        loss, parts = run.stage.train_step(run.net, _to_device(batch, run.device))
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.grad_clip > 0:
+        parts["grad_norm"] = float(nn.utils.clip_grad_norm_(run.model.parameters(), cfg.grad_clip))
+    run.optimizer.step()
+    run.scheduler.step()
+    if run.ema is not None:
+        run.ema.update(run.model)
+    return loss.detach(), parts
+
+
+def _loop(run: _Run, step: int) -> dict[str, float]:
+    cfg, stage = run.stage.train, run.stage
+    per_epoch = len(run.train_loader)
     if per_epoch == 0:
         raise InputFormatError(f"stage {stage.name}: the training split has no items")
-    bar = tqdm(total=cfg.steps, initial=step, desc=f"train {stage.name}", disable=None if rank == 0 else True)
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"train {stage.name}", disable=None if run.rank == 0 else True)
     metrics: dict[str, float] = {}
-    tick, ticks = time.perf_counter(), 0
-    while step < cfg.steps:
+    tick, ticks, stop = time.perf_counter(), 0, step >= cfg.steps
+    while not stop:
         epoch, offset = divmod(step, per_epoch)
-        train_loader.sampler.set_epoch(epoch)
-        train_loader.sampler.set_start(offset * cfg.batch_size)
-        for batch in train_loader:
-            net.train()
-            with _autocast(device, cfg.amp):
-                loss, parts = stage.train_step(net, _to_device(batch, device))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.grad_clip > 0:
-                parts["grad_norm"] = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
-            optimizer.step()
-            scheduler.step()
-            if ema is not None:
-                ema.update(model)
+        run.train_loader.sampler.set_epoch(epoch)
+        run.train_loader.sampler.set_start(offset * cfg.batch_size)
+        for batch in run.train_loader:
+            loss, parts = _train_step(run, batch)
             step, ticks = step + 1, ticks + 1
-            if step % cfg.log_every == 0 or step == cfg.steps:
+            stop = step >= cfg.steps or run.out_of_time()
+            if step % cfg.log_every == 0 or stop:
                 rate = ticks / max(time.perf_counter() - tick, 1e-9)
-                log.log(step, "train", {"loss": float(loss.detach()), "lr": scheduler.get_last_lr()[0], **parts})
-                bar.set_postfix(loss=f"{float(loss.detach()):.4f}", steps_per_s=f"{rate:.2f}")
+                run.log.log(step, "train", {"loss": float(loss), "lr": run.scheduler.get_last_lr()[0], **parts})
+                bar.set_postfix(loss=f"{float(loss):.4f}", steps_per_s=f"{rate:.2f}")
                 tick, ticks = time.perf_counter(), 0
             bar.update(1)
-            metrics = _periodic(stage, model, ema, optimizer, scheduler, val_loader, log, step, device,
-                                rank, world) or metrics
-            if step >= cfg.steps:
+            metrics = _periodic(run, step, final=stop) or metrics
+            if stop:
                 break
     bar.close()
     return metrics
 
 
-def _periodic(stage: Stage, model, ema, optimizer, scheduler, val_loader, log: MetricLog, step: int,
-              device: torch.device, rank: int, world: int) -> dict[str, float] | None:
-    cfg, out_dir = stage.train, Path(stage.train.out_dir)
-    last = step >= cfg.steps
+def _periodic(run: _Run, step: int, final: bool) -> dict[str, float] | None:
+    """Evaluate (rank 0, EMA weights) and checkpoint when due, and always at the final step."""
+    cfg, out_dir = run.stage.train, Path(run.stage.train.out_dir)
     metrics = None
-    if rank == 0 and (step % cfg.eval_every == 0 or last) and val_loader is not None and len(val_loader):
-        evaluated = ema.module if ema is not None else model
+    if (run.rank == 0 and (step % cfg.eval_every == 0 or final) and run.val_loader is not None
+            and len(run.val_loader)):
+        evaluated = run.ema.module if run.ema is not None else run.model
         evaluated.eval()
-        with torch.no_grad(), _autocast(device, cfg.amp):
-            metrics = stage.evaluate(evaluated, val_loader)
-        log.log(step, "val", metrics)
-    if step % cfg.checkpoint_every == 0 or last:
-        if rank == 0:
-            save_training_state(out_dir / "checkpoints" / f"step-{step:06d}", stage, model, ema,
-                                optimizer, scheduler, step, device)
-        if world > 1:
+        with torch.no_grad(), _autocast(run.device, cfg.amp):
+            metrics = run.stage.evaluate(evaluated, run.val_loader)
+        run.log.log(step, "val", metrics)
+        run.log.log(step, "time", {"elapsed_s": time.monotonic() - run.started})
+    if step % cfg.checkpoint_every == 0 or final:
+        if run.rank == 0:
+            save_training_state(out_dir / "checkpoints" / f"step-{step:06d}", run.stage, run.model, run.ema,
+                                run.optimizer, run.scheduler, step, run.device)
+        if run.world > 1:
             dist.barrier()
     return metrics
 

@@ -137,9 +137,24 @@ class AlignStage:
             metrics.update(retrieval_topk(torch.cat(s2[y]), torch.cat(s3[y]), torch.cat(ms[y]), prefix=f"{y}_"))
         return metrics
 
+    @staticmethod
+    def describe(metrics: dict[str, float]) -> str:
+        """The val figures as one readable block (what ``s2c train align`` prints at the end)."""
+        if "lift_kf_mpjpe_mm" not in metrics:
+            return "no val figures (the val split has no storyboards)"
+        lines = [f"val lift MPJPE: keyposes {metrics['lift_kf_mpjpe_mm']:.1f} mm, "
+                 f"trajectories {metrics['lift_tr_mpjpe_mm']:.1f} mm"]
+        names = {"kf": "keyposes", "tr": "trajectories", "o": "objects"}
+        for y in CONDITIONS:
+            if f"{y}_top1" in metrics:
+                lines.append(f"val 2D->3D retrieval, {names[y]}: top-1 {100 * metrics[f'{y}_top1']:.1f} %, "
+                             f"top-5 {100 * metrics[f'{y}_top5']:.1f} % (gallery of {int(metrics[f'{y}_gallery'])})")
+        return "\n".join(lines)
+
     def save_checkpoint(self, model: nn.Module, folder: Path) -> None:
         atomic_write_json(folder / "config.json", {"stage": self.name, "model": config_to_dict(self.config.model),
                                                    "data": config_to_dict(self.data),
+                                                   "train": config_to_dict(self.train),
                                                    "vqvae_checkpoint": self.config.vqvae_checkpoint})
         atomic_write_json(folder / "stats.json", self.stats.to_dict())
 
@@ -148,12 +163,20 @@ def retrieval_topk(query: torch.Tensor, keys: torch.Tensor, mask: torch.Tensor, 
                    ks: tuple[int, ...] = (1, 5)) -> dict[str, float]:
     """2D->3D retrieval: fraction of queries whose own key ranks in the top k by cosine similarity.
 
+    Ties are broken against the query: a key as similar as the positive ranks ahead of it, so
+    an encoder that maps every clip to the same embedding scores 0, not 1.
+
     Args:
         query, keys: (M, d) paired embeddings; mask (M,) rows that take part.
+
+    Returns:
+        ``{prefix}top{k}`` for each k and ``{prefix}gallery`` = M (top-k is 1 whenever M <= k).
     """
     q, k = query[mask], keys[mask]
     if len(q) == 0:
         return {}
-    sim = torch.nn.functional.normalize(q, dim=-1) @ torch.nn.functional.normalize(k, dim=-1).T
-    rank = (sim > sim.diagonal()[:, None]).sum(1)  # (M,) keys strictly better than the positive
-    return {f"{prefix}top{n}": float((rank < n).float().mean()) for n in ks}
+    sim = torch.nn.functional.normalize(q, dim=-1) @ torch.nn.functional.normalize(k, dim=-1).T  # (M, M)
+    rank = (sim >= sim.diagonal()[:, None]).sum(1) - 1  # (M,) other keys at least as similar as the positive
+    out = {f"{prefix}top{n}": float((rank < n).float().mean()) for n in ks}
+    out[f"{prefix}gallery"] = float(len(q))
+    return out

@@ -67,11 +67,26 @@ class VQVAEStage:
                                        self.config.model)
         loss = losses["recon"] + out["commit_loss"]
         parts = {k: float(v.detach()) for k, v in losses.items()}
-        parts["commit"] = float(out["commit_loss"])
+        parts["commit"] = float(out["commit_loss"].detach())
         return loss, parts
 
     def evaluate(self, model: nn.Module, loader: DataLoader) -> dict[str, float]:
         return evaluate_reconstruction(model, loader, self.stats)
+
+    @staticmethod
+    def describe(metrics: dict[str, float]) -> str:
+        """The val figures as one readable block (what ``s2c train vqvae`` prints at the end)."""
+        if "mpjpe_mm" not in metrics:
+            return "no val figures (the val split is empty)"
+        lines = [f"val MPJPE: {metrics['mpjpe_mm']:.1f} mm"]
+        if "object_position_error_mm" in metrics:
+            lines.append(f"val object position error: {metrics['object_position_error_mm']:.1f} mm")
+        level = 0
+        while f"codebook_usage_l{level}" in metrics:
+            lines.append(f"codebook level {level}: usage {100 * metrics[f'codebook_usage_l{level}']:.1f} %, "
+                         f"perplexity {metrics[f'perplexity_l{level}']:.1f}")
+            level += 1
+        return "\n".join(lines)
 
     def save_checkpoint(self, model: nn.Module, folder: Path) -> None:
         atomic_write_json(folder / CONFIG_FILE, {"stage": self.name, "model": config_to_dict(self.config.model),
@@ -80,35 +95,56 @@ class VQVAEStage:
         atomic_write_json(folder / STATS_FILE, self.stats.to_dict())
 
 
+def motion_errors(motion: dict[str, torch.Tensor], batch: dict, max_humans: int) -> dict[str, torch.Tensor]:
+    """Per-slot position errors of decoded motion against the batch's ground truth, metres.
+
+    Args:
+        motion: :func:`~sketch2colab.models.features.unpack_motion` output.
+        batch: a collated batch (``positions`` (B, H, N, 22, 3), ``object_poses`` (B, O, N, 7),
+            ``entity_mask`` (B, V)).
+
+    Returns:
+        ``mpjpe`` (B, H): mean joint error over frames and joints; ``object`` (B, O): mean
+        translation error over frames; ``human_mask`` (B, H), ``object_mask`` (B, O).
+    """
+    device = motion["positions"].device
+    mask = batch["entity_mask"].to(device)
+    gt_pos, gt_obj = batch["positions"].to(device), batch["object_poses"].to(device)
+    return {"mpjpe": (motion["positions"] - gt_pos).norm(dim=-1).mean(dim=(2, 3)),
+            "object": (motion["object_poses"][..., :3] - gt_obj[..., :3]).norm(dim=-1).mean(-1),
+            "human_mask": mask[:, :max_humans], "object_mask": mask[:, max_humans:]}
+
+
+def mean_errors_mm(errors: list[dict[str, torch.Tensor]]) -> dict[str, float]:
+    """MPJPE and object position error (mm) averaged over present slots of all batches."""
+    out = {}
+    for key, mask, name in (("mpjpe", "human_mask", "mpjpe_mm"), ("object", "object_mask", "object_position_error_mm")):
+        total = sum(float((e[key] * e[mask]).sum()) for e in errors)
+        count = sum(float(e[mask].sum()) for e in errors)
+        if count:
+            out[name] = 1000.0 * total / count
+    return out
+
+
 @torch.no_grad()
 def evaluate_reconstruction(model: MotionVQVAE, loader: DataLoader, stats: FeatureStats) -> dict[str, float]:
     """Val metrics: MPJPE (mm), object position error (mm), loss, codebook usage/perplexity per level."""
     c = model.config
     device = next(model.parameters()).device
     mean, std = stats.slot_tensors(c.max_humans, c.max_objects, device)
-    err_j = err_o = n_j = n_o = loss = 0.0
-    all_idx, all_mask = [], []
+    loss, errors, all_idx, all_mask = 0.0, [], [], []
     for batch in loader:
         feats, mask = batch["features"].to(device), batch["entity_mask"].to(device)
         out = model(feats, mask)
         loss += float(reconstruction_losses(out["recon"].float(), feats, mask, c)["recon"]) * len(feats)
-        motion = unpack_motion(out["recon"].float(), mean, std, c.max_humans)
-        hm, om = mask[:, :c.max_humans], mask[:, c.max_humans:]
-        dj = (motion["positions"] - batch["positions"].to(device)).norm(dim=-1).mean(dim=(2, 3))  # (B, H)
-        err_j += float((dj * hm).sum())
-        n_j += float(hm.sum())
-        if c.max_objects:
-            do = (motion["object_poses"][..., :3] - batch["object_poses"][..., :3].to(device)).norm(dim=-1).mean(-1)
-            err_o += float((do * om).sum())
-            n_o += float(om.sum())
+        errors.append(motion_errors(unpack_motion(out["recon"].float(), mean, std, c.max_humans), batch,
+                                    c.max_humans))
         all_idx.append(out["indices"].cpu())
         all_mask.append(mask.cpu())
     if not all_idx:
         return {}
     codes = codebook_statistics(torch.cat(all_idx), torch.cat(all_mask), c.codebook_sizes)
-    metrics = {"mpjpe_mm": 1000.0 * err_j / max(n_j, 1.0), "loss": loss / sum(len(m) for m in all_mask)}
-    if n_o:
-        metrics["object_position_error_mm"] = 1000.0 * err_o / n_o
+    metrics = {**mean_errors_mm(errors), "loss": loss / sum(len(m) for m in all_mask)}
     for level, (u, p) in enumerate(zip(codes["usage"], codes["perplexity"])):
         metrics[f"codebook_usage_l{level}"] = u
         metrics[f"perplexity_l{level}"] = p

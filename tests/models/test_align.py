@@ -10,7 +10,7 @@ from factories import make_clip, make_storyboard
 from sketch2colab.models.align import (AlignConfig, StoryboardAligner, camera_rays, condition_masks,
                                        info_nce, latent_energy, latent_loss, unproject_rays)
 from sketch2colab.pipelines.training.data import (DataConfig, MotionWindowDataset, collate_batch,
-                                                  compute_feature_stats, resample_polyline)
+                                                  compute_feature_stats, read_split, resample_polyline)
 from sketch2colab.pipelines.training.stage_align import retrieval_topk
 from sketch2colab.storyboard.camera import project_points, project_points_orthographic
 
@@ -91,25 +91,50 @@ def test_retrieval_topk_hand_case():
     q = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
     k = torch.tensor([[1.0, 0.0], [1.0, 0.1], [0.0, 1.0]])
     out = retrieval_topk(q, k, torch.ones(3, dtype=torch.bool), ks=(1, 2))
-    # query 0 -> key 0 best; query 1 -> key 2 best (own key 1 ranks 2nd); query 2 -> key 1 best...
+    # cosines: query 0 -> key 0 (own) best: rank 0. Query 1 -> key 2 beats its own key 1: rank 1.
+    # Query 2 = (1, 1) -> key 1 (0.77) beats its own key 2 (0.71), key 0 ties it (0.71) and a
+    # tie counts against the query: rank 2. So top-1 = 1/3 and top-2 = 2/3.
     assert out["top1"] == pytest.approx(1 / 3) and out["top2"] == pytest.approx(2 / 3)
+    assert out["gallery"] == 3
 
 
-def test_alignment_training_reduces_loss():
+def test_retrieval_topk_scores_collapsed_embeddings_zero():
+    # An encoder that maps every clip to one embedding must not look perfect.
+    same = torch.ones(4, 8)
+    out = retrieval_topk(same, same, torch.ones(4, dtype=torch.bool), ks=(1, 3))
+    assert out["top1"] == 0.0 and out["top3"] == 0.0
+    masked = retrieval_topk(torch.eye(4), torch.eye(4), torch.tensor([True, True, False, False]))
+    assert masked == {"top1": 1.0, "top5": 1.0, "gallery": 2.0}
+
+
+def test_alignment_training_beats_chance_on_built_in_clips(training_chain):
+    # Clips made by the real stages (synth -> ingest -> storyboard): make_clip's clips differ only
+    # by small joint jitter and share camera, object and silhouettes, so their InfoNCE cannot
+    # leave the chance plateau log(B); built-in clips differ as real data does.
+    data = DataConfig(motion_dir=str(training_chain["motion"]), storyboard_dir=str(training_chain["storyboard"]),
+                      window_frames=32, trajectory_points=8, silhouette_size=16)
+    clips, boards = read_split(data, "train", with_storyboards=True)
+    clips = clips[:8]
+    ds = MotionWindowDataset(clips, compute_feature_stats(clips), data, 2, 1, storyboards=boards)
+    batch = collate_batch([ds[i] for i in range(len(ds))], 2, 1)
+    assert all(m.all() for m in condition_masks(batch).values())
     torch.manual_seed(0)
-    batch = _batch(4)
     model = StoryboardAligner(CFG)
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     history = []
-    for _ in range(25):
+    for _ in range(30):
         s2, s3 = model.encode_2d(batch), model.encode_3d(batch)
-        loss = sum(info_nce(s2[y], s3[y]) for y in ("kf", "tr", "o"))
-        loss = loss + (s2["kf_3d"] - batch["kf_3d"]).pow(2).mean() + (s2["tr_3d"] - batch["tr_3d"]).pow(2).mean()
+        nce = [info_nce(s2[y], s3[y]) for y in ("kf", "tr", "o")]
+        lift = (s2["kf_3d"] - batch["kf_3d"]).pow(2).mean() + (s2["tr_3d"] - batch["tr_3d"]).pow(2).mean()
         opt.zero_grad()
-        loss.backward()
+        (sum(nce) + lift).backward()
         opt.step()
-        history.append(float(loss.detach()))
-    assert np.mean(history[-3:]) < 0.7 * np.mean(history[:3])
+        history.append([float(v.detach()) for v in nce] + [float(lift.detach())])
+    chance = math.log(len(ds))  # InfoNCE of embeddings that carry no information about the pairing
+    first, last = np.array(history[0]), np.array(history[-1])
+    assert (last[:3] < chance).all(), last
+    assert last[:3].sum() < 0.7 * 3 * chance, last
+    assert last[3] < 0.5 * first[3], (first, last)
 
 
 def test_config_rejects_bad_values():
