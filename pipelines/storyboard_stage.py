@@ -226,12 +226,15 @@ def run(motion_dir: str | Path, out_dir: str | Path, config: StoryboardConfig, w
         _run_ray(motion_dir, out_dir, todo, objects, config, seed)
     else:
         total = sum(pq.ParquetFile(motion_dir / rel).metadata.num_rows for rel in todo)
+        import torch
+        threads = torch.get_num_threads()  # the in-process worker sets 1; give the caller its own back
         with tqdm(total=total, unit="clip", desc="storyboard", disable=None) as progress:
             mapper, pool = _local_mapper(workers, objects, config, seed, progress)
             try:
                 for rel in todo:
                     _process_shard(motion_dir, out_dir, rel, mapper)
             finally:
+                torch.set_num_threads(threads)
                 if pool:
                     pool.shutdown(cancel_futures=True)
     return _finish(motion_dir, out_dir, rels, config, seed, resumed=len(rels) - len(todo))

@@ -161,3 +161,15 @@ def test_ray_executor_writes_the_same_bytes(motion, reference, tmp_path):
     pytest.importorskip("ray.data")
     storyboard_stage.run(motion, tmp_path / "ray", StoryboardConfig(), executor="ray", seed=7)
     assert _files(tmp_path / "ray") == _files(reference)
+
+
+def test_in_process_run_gives_the_caller_its_thread_count_back(motion, tmp_path):
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        storyboard_stage.run(motion, tmp_path / "sb", StoryboardConfig(), workers=1)
+        assert torch.get_num_threads() == 2  # the per-clip worker runs single-threaded, the caller not
+    finally:
+        torch.set_num_threads(before)
