@@ -22,7 +22,6 @@ from typing import Callable
 
 from sketch2colab.datasets.errors import S2CError
 from sketch2colab.pipelines.config import resolve_config_path
-from sketch2colab.pipelines.training.experiment import load_experiment
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,6 +41,8 @@ def _plan(args: argparse.Namespace, out: Path, config_path: Path) -> list[tuple[
     """The demo's steps as (title, s2c argv) pairs."""
     if min(args.clips, args.vqvae_steps, args.align_steps, args.workers) < 1:
         raise S2CError("--clips, --vqvae-steps, --align-steps and --workers must be >= 1")
+    from sketch2colab.pipelines.training.experiment import load_experiment
+
     frames = load_experiment(config_path).data.window_frames  # storyboard clips = training windows
     raw, motion, sb, runs = out / "raw", out / "motion", out / "storyboard", out / "runs"
     data = [f"data.motion_dir={motion / 'core4d'}", f"data.storyboard_dir={sb / 'core4d'}"]

@@ -11,12 +11,14 @@ import argparse
 import json
 import os
 
-from sketch2colab.pipelines.training.experiment import STAGES, load_experiment, run_stage
+# The stage names, listed here so that building the CLI parser does not import the training
+# code (torch models, vector-quantize-pytorch: seconds); tests check it equals experiment.STAGES.
+STAGE_NAMES = ("align", "vqvae")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train a model stage (vqvae, align) from a TOML config")
-    p.add_argument("stage", choices=sorted(STAGES), help="which stage to train")
+    p.add_argument("stage", choices=STAGE_NAMES, help="which stage to train")
     p.add_argument("--config", required=True, help="TOML config, e.g. configs/tiny.toml")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set vqvae.train.steps=10 (repeatable)")
@@ -26,6 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from sketch2colab.pipelines.training.experiment import STAGES, load_experiment, run_stage
+
     config = load_experiment(args.config, args.overrides)
     metrics = run_stage(args.stage, config, args.device, args.resume)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only rank 0 reports

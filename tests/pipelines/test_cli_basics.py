@@ -23,3 +23,10 @@ def test_version_via_console_script():
 def test_no_command_prints_help_and_returns_2(capsys):
     assert cli.main([]) == 2
     assert "COMMAND" in capsys.readouterr().out
+
+
+def test_train_stage_names_match_the_registered_stages():
+    from sketch2colab.pipelines.cmd_train import STAGE_NAMES
+    from sketch2colab.pipelines.training.experiment import STAGES
+
+    assert STAGE_NAMES == tuple(sorted(STAGES))
