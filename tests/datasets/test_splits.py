@@ -15,7 +15,7 @@ from sketch2colab.datasets.splits import (
     read_core4d_official_splits, read_interhuman_ignore_list, read_interhuman_splits,
 )
 
-REFERENCE_LISTS = Path(__file__).resolve().parents[2].parent / "shared" / "reference" / "core4d"
+REFERENCE_LISTS = Path(__file__).resolve().parents[1] / "data" / "core4d_official_lists"  # real lists, CC BY 4.0
 
 
 @pytest.mark.parametrize("n, expected", [
@@ -119,7 +119,6 @@ def test_official_lists_bad_files(tmp_path):
         read_core4d_official_splits(tmp_path)
 
 
-@pytest.mark.skipif(not REFERENCE_LISTS.is_dir(), reason="shared/reference/core4d not present")
 def test_real_official_lists_parse():
     splits = read_core4d_official_splits(REFERENCE_LISTS)
     raw = [json.loads((REFERENCE_LISTS / name).read_text()) for name, _ in CORE4D_OFFICIAL_LISTS]
