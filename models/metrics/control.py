@@ -80,6 +80,28 @@ def _keypose_entries(keyframe_mask: torch.Tensor, joint_mask: torch.Tensor | Non
     return mask & as_bool("joint_mask", joint_mask, ("B", "K", "H", NUM_JOINTS), sizes)
 
 
+def _keypose_inputs(positions, target: tuple[str, torch.Tensor, int], keyframes, keyframe_mask,
+                    joint_mask, sizes: dict[str, int]):
+    """Checked Key-2D/3D inputs: positions (B, H, N, J, 3), target (B, K, H, J, C) named
+    ``target[0]`` with C = ``target[2]``, 0-based keyframes (B, K), and the (B, K, H, J) mask."""
+    name, value, coords = target
+    pos = as_float("positions", positions, ("B", "H", None, NUM_JOINTS, 3), sizes)
+    tgt = as_float(name, value, ("B", "K", "H", NUM_JOINTS, coords), sizes)
+    frames = as_index("keyframes", keyframes, ("B", "K"), sizes)
+    valid = _keypose_entries(as_bool("keyframe_mask", keyframe_mask, ("B", "K"), sizes), joint_mask,
+                             tuple(tgt.shape[:-1]), sizes)
+    return pos, tgt, frames, valid
+
+
+def _keypose_error(generated: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
+                   align_pelvis: bool) -> torch.Tensor:
+    """Masked mean L2 over keypose entries (B, K, H, J, C), optionally pelvis-aligned -> (B,)."""
+    if align_pelvis:
+        generated = generated - generated[..., PELVIS:PELVIS + 1, :]
+        target = target - target[..., PELVIS:PELVIS + 1, :]
+    return masked_mean(torch.linalg.vector_norm(generated - target, dim=-1), valid)
+
+
 def keypose_error_3d(positions: torch.Tensor, target_keyposes: torch.Tensor, keyframes: torch.Tensor,
                      keyframe_mask: torch.Tensor, joint_mask: torch.Tensor | None = None,
                      align_pelvis: bool = True) -> torch.Tensor:
@@ -97,16 +119,9 @@ def keypose_error_3d(positions: torch.Tensor, target_keyposes: torch.Tensor, key
         (B,) metres; NaN for clips without a valid keyframe.
     """
     sizes: dict[str, int] = {}
-    pos = as_float("positions", positions, ("B", "H", None, NUM_JOINTS, 3), sizes)
-    target = as_float("target_keyposes", target_keyposes, ("B", "K", "H", NUM_JOINTS, 3), sizes)
-    frames = as_index("keyframes", keyframes, ("B", "K"), sizes)
-    valid = _keypose_entries(as_bool("keyframe_mask", keyframe_mask, ("B", "K"), sizes), joint_mask,
-                             tuple(target.shape[:-1]), sizes)
-    generated = gather_keyframes(pos, frames)  # (B, K, H, J, 3)
-    if align_pelvis:
-        generated = generated - generated[..., PELVIS:PELVIS + 1, :]
-        target = target - target[..., PELVIS:PELVIS + 1, :]
-    return masked_mean(torch.linalg.vector_norm(generated - target, dim=-1), valid)
+    pos, target, frames, valid = _keypose_inputs(positions, ("target_keyposes", target_keyposes, 3),
+                                                 keyframes, keyframe_mask, joint_mask, sizes)
+    return _keypose_error(gather_keyframes(pos, frames), target, valid, align_pelvis)
 
 
 def keypose_error_2d(positions: torch.Tensor, target_keyposes_2d: torch.Tensor, keyframes: torch.Tensor,
@@ -127,19 +142,13 @@ def keypose_error_2d(positions: torch.Tensor, target_keyposes_2d: torch.Tensor, 
         :class:`Error2D` of (B,) values; NaN for clips without a valid keyframe.
     """
     sizes: dict[str, int] = {}
-    pos = as_float("positions", positions, ("B", "H", None, NUM_JOINTS, 3), sizes)
-    target = as_float("target_keyposes_2d", target_keyposes_2d, ("B", "K", "H", NUM_JOINTS, 2), sizes)
-    frames = as_index("keyframes", keyframes, ("B", "K"), sizes)
-    valid = _keypose_entries(as_bool("keyframe_mask", keyframe_mask, ("B", "K"), sizes), joint_mask,
-                             tuple(target.shape[:-1]), sizes)
+    pos, target, frames, valid = _keypose_inputs(positions, ("target_keyposes_2d", target_keyposes_2d, 2),
+                                                 keyframes, keyframe_mask, joint_mask, sizes)
     scale = per_clip("s_2d", s_2d, pos.shape[0])
     k_mat = as_float("intrinsics", intrinsics, ("B", 3, 3), sizes)
     extrinsics = as_float("world_to_camera", world_to_camera, ("B", 4, 4), sizes)
     generated = project_joints(gather_keyframes(pos, frames), k_mat, extrinsics, projection)  # (B, K, H, J, 2)
-    if align_pelvis:
-        generated = generated - generated[..., PELVIS:PELVIS + 1, :]
-        target = target - target[..., PELVIS:PELVIS + 1, :]
-    pixels = masked_mean(torch.linalg.vector_norm(generated - target, dim=-1), valid)
+    pixels = _keypose_error(generated, target, valid, align_pelvis)
     return Error2D(pixels, pixels / scale)
 
 
