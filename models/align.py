@@ -2,16 +2,18 @@
 
 Notation (code -> paper):
     enc2d[y], enc3d[y]   -> E_y^2D, E_y^3D for y in {kf, tr, o}; embeddings s_y^2D, s_y^3D in R^{d_e}
-    lift_kf, lift_tr     -> K̂_3D, T̂_3D, the 3D proxies of 2D keyposes / trajectories (S2.4)
+    lift                 -> K̂_3D, T̂_3D, the 3D proxies of 2D keyposes / trajectories (S2.4)
     latent_head          -> f_γ : R^{T_lat x V x d} -> R^{d_e}
     latent_loss          -> L_lat (S34);  latent_energy -> E_lat (S35)
     info_nce             -> InfoNCE with in-batch negatives, temperature 0.07
 
 Embeddings are L2-normalised. 2D inputs are taken to normalised camera rays
 ((u - c_x) / f_x, (v - c_y) / f_y), so the encoders do not depend on canvas size or focal
-length; the camera extrinsics enter as one extra token. The lift predicts, per 2D point, a
-log-depth and a small ray correction, and unprojects through the storyboard camera
-(the inverse of ``storyboard.camera.project_points``), so K̂_3D / T̂_3D are world metres.
+length; the camera extrinsics enter as one extra token. The lift (``models/lift.py``,
+``lift = "camera_ray"``) predicts each point's depth along its camera ray relative to the
+person's ground depth and unprojects through the storyboard camera, so K̂_3D / T̂_3D are world
+metres; ``lift = "origin_depth"`` keeps the first heads (depth relative to the camera's
+distance to the world origin) as the baseline ``benchmarks/lift.py`` compares against.
 """
 
 from __future__ import annotations
@@ -24,8 +26,10 @@ from torch import nn
 
 from sketch2colab.datasets.skeleton import NUM_JOINTS, TRAJECTORY_JOINTS
 from sketch2colab.models.features import OBJECT_WIDTH
+from sketch2colab.models.lift import CameraRayLift, camera_rays, unproject_rays
 
 CONDITIONS: tuple[str, ...] = ("kf", "tr", "o")
+LIFTS: tuple[str, ...] = ("camera_ray", "origin_depth")
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,9 @@ class AlignConfig:
     lambda_nce: float = 0.1
     weight_lift: float = 1.0
     weight_latent: float = 1.0
+    lift: str = "camera_ray"
+    lift_width: int = 128
+    weight_bone: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("max_humans", "embed_dim", "width", "layers", "heads", "trajectory_points"):
@@ -55,6 +62,11 @@ class AlignConfig:
             raise ValueError(f"silhouette_size must be a multiple of 4 and >= 8, got {self.silhouette_size}")
         if self.temperature <= 0:
             raise ValueError(f"temperature must be > 0, got {self.temperature}")
+        if self.lift not in LIFTS:
+            raise ValueError(f"lift must be one of {LIFTS}, got {self.lift!r}")
+        if self.lift_width < 8 or min(self.weight_lift, self.weight_latent, self.weight_bone) < 0:
+            raise ValueError(f"lift_width must be >= 8 and loss weights >= 0, got {self.lift_width}, "
+                             f"{(self.weight_lift, self.weight_latent, self.weight_bone)}")
 
 
 def info_nce(a: torch.Tensor, b: torch.Tensor, temperature: float = 0.07,
@@ -73,29 +85,6 @@ def info_nce(a: torch.Tensor, b: torch.Tensor, temperature: float = 0.07,
     logits = F.normalize(a, dim=-1) @ F.normalize(b, dim=-1).T / temperature  # (B, B)
     target = torch.arange(len(a), device=a.device)
     return 0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target))
-
-
-def camera_rays(uv: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
-    """Pixels (B, ..., 2) -> normalised rays ((u - c_x) / f_x, (v - c_y) / f_y); intrinsics (B, 3, 3)."""
-    shape = (uv.shape[0],) + (1,) * (uv.ndim - 2)
-    f = torch.stack([intrinsics[:, 0, 0], intrinsics[:, 1, 1]], -1).reshape(*shape, 2)
-    c = intrinsics[:, :2, 2].reshape(*shape, 2)
-    return (uv - c) / f
-
-
-def unproject_rays(rays: torch.Tensor, depth: torch.Tensor, world_to_camera: torch.Tensor,
-                   orthographic: torch.Tensor) -> torch.Tensor:
-    """Inverse of Π_cam: rays (B, ..., 2) at camera depth (B, ...) -> world points (B, ..., 3).
-
-    Perspective: X_c = z (x_r, y_r, 1); orthographic: X_c = (x_r, y_r, z) (K holds pixels
-    per metre). Then X_w = R^T (X_c - t) with world_to_camera = [R | t].
-    """
-    shape = (rays.shape[0],) + (1,) * (rays.ndim - 2)
-    scale = torch.where(orthographic.reshape(*shape, 1), torch.ones_like(depth[..., None]), depth[..., None])
-    cam = torch.cat([rays * scale, depth[..., None]], dim=-1)  # (B, ..., 3)
-    rot = world_to_camera[:, :3, :3].reshape(*shape, 3, 3)
-    trans = world_to_camera[:, :3, 3].reshape(*shape, 3)
-    return ((cam - trans)[..., None, :] @ rot).squeeze(-2)
 
 
 class TokenSetEncoder(nn.Module):
@@ -153,8 +142,11 @@ class StoryboardAligner(nn.Module):
                                     "tr": TokenSetEncoder(p * 3 + cfg.max_humans + nt, cfg),
                                     "o": TokenSetEncoder(OBJECT_WIDTH + 1 + cfg.max_objects, cfg)})
         self.silhouettes = SilhouetteCNN(cfg)
-        self.lift_kf = nn.Linear(cfg.width, j * 3)  # per joint: log-depth, ray correction (2)
-        self.lift_tr = nn.Linear(cfg.width, p * 3)
+        if cfg.lift == "camera_ray":
+            self.lift = CameraRayLift(cfg.max_humans, cfg.lift_width)
+        else:  # "origin_depth": the first heads, kept as the baseline of benchmarks/lift.py
+            self.lift_kf = nn.Linear(cfg.width, j * 3)  # per joint: log-depth, ray correction (2)
+            self.lift_tr = nn.Linear(cfg.width, p * 3)
         self.latent_head = None
         if latent_dim is not None:
             self.latent_head = nn.Sequential(nn.LayerNorm(latent_dim), nn.Linear(latent_dim, cfg.width),
@@ -196,28 +188,38 @@ class StoryboardAligner(nn.Module):
 
     def encode_2d(self, batch: dict) -> dict[str, torch.Tensor]:
         """s_y^2D (B, d_e) for each y, plus the lifts K̂_3D (B, K, H, 22, 3) and T̂_3D (B, S, P, 3)."""
-        b, k, h = batch["kf_2d"].shape[:3]
         rays_kf = camera_rays(batch["kf_2d"], batch["intrinsics"])
         tokens, mask = self._kf_tokens(rays_kf, batch)
         hk, s_kf = self._with_camera(self.enc2d["kf"], tokens, mask, batch)
-        lift = self.lift_kf(hk).reshape(b, k, h, NUM_JOINTS, 3)
-        kf_3d = unproject_rays(rays_kf + 0.05 * lift[..., 1:], self._depth(lift[..., 0], batch),
-                               batch["world_to_camera"], batch["orthographic"])
         rays_tr = camera_rays(batch["tr_2d"], batch["intrinsics"])
         ht, s_tr = self._with_camera(self.enc2d["tr"], self._tr_tokens(rays_tr), batch["tr_mask"], batch)
-        lt = self.lift_tr(ht).reshape(*rays_tr.shape[:3], 3)
-        tr_3d = unproject_rays(rays_tr + 0.05 * lt[..., 1:], self._depth(lt[..., 0], batch),
-                               batch["world_to_camera"], batch["orthographic"])
         sil = batch["sil"]  # (B, O, K, s, s)
         feats = self.silhouettes(sil.reshape(-1, 1, *sil.shape[-2:])).reshape(*sil.shape[:3], -1)
         tokens, mask = self._o_tokens(feats, batch)
         _, s_o = self._with_camera(self.enc2d["o"], tokens, mask, batch)
-        return {"kf": s_kf, "tr": s_tr, "o": s_o, "kf_3d": kf_3d, "tr_3d": tr_3d}
+        if self.cfg.lift == "camera_ray":
+            lifted = self.lift(batch)
+        else:
+            lifted = self._origin_depth_lift(hk, ht, rays_kf, rays_tr, batch)
+        return {"kf": s_kf, "tr": s_tr, "o": s_o, "kf_3d": lifted["kf_3d"], "tr_3d": lifted["tr_3d"]}
 
-    def _depth(self, raw: torch.Tensor, batch: dict) -> torch.Tensor:
-        """Camera depth = |t| exp(raw): the distance of the world origin sets the scale."""
+    def _origin_depth_lift(self, hk: torch.Tensor, ht: torch.Tensor, rays_kf: torch.Tensor, rays_tr: torch.Tensor,
+                           batch: dict) -> dict[str, torch.Tensor]:
+        """The first lift (``lift = "origin_depth"``): linear heads on the E^2D tokens predict a
+        log-depth relative to |t|, the camera's distance to the world origin, and a ray offset."""
+        b, k, h = batch["kf_2d"].shape[:3]
         ref = batch["world_to_camera"][:, :3, 3].norm(dim=-1).clamp_min(0.5)
-        return ref.reshape(-1, *([1] * (raw.ndim - 1))) * torch.exp(raw.clamp(-3.0, 3.0))
+
+        def depth(raw: torch.Tensor) -> torch.Tensor:
+            return ref.reshape(-1, *([1] * (raw.ndim - 1))) * torch.exp(raw.clamp(-3.0, 3.0))
+
+        lift = self.lift_kf(hk).reshape(b, k, h, NUM_JOINTS, 3)
+        kf_3d = unproject_rays(rays_kf + 0.05 * lift[..., 1:], depth(lift[..., 0]),
+                               batch["world_to_camera"], batch["orthographic"])
+        lt = self.lift_tr(ht).reshape(*rays_tr.shape[:3], 3)
+        tr_3d = unproject_rays(rays_tr + 0.05 * lt[..., 1:], depth(lt[..., 0]),
+                               batch["world_to_camera"], batch["orthographic"])
+        return {"kf_3d": kf_3d, "tr_3d": tr_3d}
 
     def encode_3d(self, batch: dict) -> dict[str, torch.Tensor]:
         """s_y^3D (B, d_e) from the 3D targets: keyposes, trajectory points, object pose + anchors."""

@@ -1,17 +1,32 @@
 """Per-entity motion features for the latent space (Supp. S1 "Time, entities, and motion", S2.3).
 
-The scene state M_n of Supp. S1 is split into V = H + O entity tokens. Each human token at
-frame n carries positions P_n^(h), global 6D rotations R_n^(h), joint velocities and four
-binary foot contacts; each object token carries its rigid pose O_n^(o) (t + q, w first) and
-its K_o world anchors Y_n^(o). The two kinds are zero-padded to one common width
-``FEATURE_WIDTH`` so one tensor (B, V, N, D) holds a batch; ``ENTITY_HUMAN`` /
-``ENTITY_OBJECT`` / ``ENTITY_PAD`` label the slots, and the model adds a type embedding.
+The scene state M_n of Supp. S1 is split into V = H + O entity tokens. Each human token uses
+the representation of generative motion models (HumanML3D, InterGen): a **root trajectory**
+and **pelvis-relative joints**, with velocities that are the finite differences of the
+positions. Per frame n (channels of ``HUMAN_WIDTH``):
 
-Slots are fixed per model: humans first (``max_humans``), then objects (``max_objects``);
-an absent entity (an HH clip has no object) is a padded slot with mask False.
+    root        pelvis world position r_n (3), metres, the clip's world frame (Y up)
+    local       p_{n,j} - r_n for the 21 non-root joints (63), metres, world-aligned axes
+    velocities  (p_{n+1,j} - p_{n,j}) fps for all 22 joints (66), m/s (last frame repeated)
+    rotations   global 6D joint rotations R_{n,j} (132)
+    contacts    binary foot contacts of ankles and feet (4)
+
+so p_{n,j} = r_n + local_{n,j} (:func:`human_positions`) gives world positions back, in the
+frame the storyboard camera uses. Pose channels no longer carry the clip's world spread (only
+``root`` does). The pelvis-relative joints keep world-aligned axes rather than HumanML3D's
+heading frame: decoding then needs no rotation by a decoded heading, whose errors grow with
+limb length (a heading-frame variant reconstructed the built-in data worse in our trials).
+
+Each object token carries its rigid pose O_n^(o) (t + q, w first) and its K_o world anchors
+Y_n^(o). The two kinds are zero-padded to one common width ``FEATURE_WIDTH`` so one tensor
+(B, V, N, D) holds a batch; ``ENTITY_HUMAN`` / ``ENTITY_OBJECT`` / ``ENTITY_PAD`` label the
+slots, and the model adds a type embedding. Slots are fixed per model: humans first
+(``max_humans``), then objects (``max_objects``); an absent entity (an HH clip has no object)
+is a padded slot with mask False.
 
 Normalisation is per channel: x_norm = (x - mean) / std with :class:`FeatureStats`; contact
-channels keep mean 0 / std 1 so they stay binary.
+channels keep mean 0 / std 1 so they stay binary. :func:`rotate_translate` moves raw features
+rigidly about the vertical axis (training augmentation).
 """
 
 from __future__ import annotations
@@ -22,8 +37,8 @@ import numpy as np
 import torch
 
 from sketch2colab.datasets.anchors import NUM_ANCHORS
-from sketch2colab.datasets.rotations import R2six, six2R
-from sketch2colab.datasets.skeleton import ANKLES, FEET, NUM_JOINTS
+from sketch2colab.datasets.rotations import Qmul, R2six, six2R
+from sketch2colab.datasets.skeleton import ANKLES, FEET, NUM_JOINTS, PELVIS
 
 ENTITY_PAD, ENTITY_HUMAN, ENTITY_OBJECT = 0, 1, 2
 
@@ -32,12 +47,13 @@ CONTACT_JOINTS: tuple[int, ...] = ANKLES + FEET
 CONTACT_MAX_HEIGHT_M = 0.12
 CONTACT_MAX_SPEED_MPS = 0.35
 
-_J3, _J6 = NUM_JOINTS * 3, NUM_JOINTS * 6
-# Human channel slices: positions (66) | rotations 6D (132) | velocities (66) | contacts (4).
-HUMAN_POS = slice(0, _J3)
-HUMAN_ROT = slice(_J3, _J3 + _J6)
-HUMAN_VEL = slice(_J3 + _J6, 2 * _J3 + _J6)
-HUMAN_CONTACT = slice(2 * _J3 + _J6, 2 * _J3 + _J6 + len(CONTACT_JOINTS))
+_J3, _J6, _L3 = NUM_JOINTS * 3, NUM_JOINTS * 6, (NUM_JOINTS - 1) * 3
+# Human channel slices (see the module docstring).
+HUMAN_ROOT = slice(0, 3)
+HUMAN_LOCAL = slice(3, 3 + _L3)
+HUMAN_VEL = slice(HUMAN_LOCAL.stop, HUMAN_LOCAL.stop + _J3)
+HUMAN_ROT = slice(HUMAN_VEL.stop, HUMAN_VEL.stop + _J6)
+HUMAN_CONTACT = slice(HUMAN_ROT.stop, HUMAN_ROT.stop + len(CONTACT_JOINTS))
 HUMAN_WIDTH = HUMAN_CONTACT.stop
 # Object channel slices: pose t (3) + q (4) | anchors (K_o * 3).
 OBJECT_POSE = slice(0, 7)
@@ -47,19 +63,19 @@ FEATURE_WIDTH = max(HUMAN_WIDTH, OBJECT_WIDTH)
 
 
 def joint_velocities(positions: torch.Tensor, fps: torch.Tensor | float) -> torch.Tensor:
-    """Forward-difference joint velocities, m/s; the last frame repeats the previous one.
+    """Forward-difference velocities, units per second; the last frame repeats the previous one.
 
     Args:
-        positions: (..., N, J, 3) metres.
+        positions: (..., N, J, C), e.g. joint positions in metres.
         fps: frames per second, a float or a tensor broadcastable to (..., 1, 1, 1).
 
     Returns:
-        (..., N, J, 3) velocities.
+        (..., N, J, C) velocities.
     """
-    diff = positions[..., 1:, :, :] - positions[..., :-1, :, :]  # (..., N-1, J, 3)
+    diff = positions[..., 1:, :, :] - positions[..., :-1, :, :]  # (..., N-1, J, C)
     if diff.shape[-3] == 0:
         return torch.zeros_like(positions)
-    diff = torch.cat([diff, diff[..., -1:, :, :]], dim=-3)  # (..., N, J, 3)
+    diff = torch.cat([diff, diff[..., -1:, :, :]], dim=-3)  # (..., N, J, C)
     return diff * fps
 
 
@@ -78,23 +94,48 @@ def foot_contacts(positions: torch.Tensor, velocities: torch.Tensor) -> torch.Te
     return (low & slow).to(positions.dtype)
 
 
-def human_features(positions: torch.Tensor, rotations_6d: torch.Tensor,
-                   fps: torch.Tensor | float) -> torch.Tensor:
-    """Pack humans into (..., N, HUMAN_WIDTH) raw features.
+def human_features(positions: torch.Tensor, rotations_6d: torch.Tensor, fps: float) -> torch.Tensor:
+    """Pack humans into (..., N, HUMAN_WIDTH) raw features (layout in the module docstring).
 
     Args:
-        positions: (..., N, 22, 3) metres.
+        positions: (..., N, 22, 3) metres, world frame.
         rotations_6d: (..., N, 22, 6) global 6D rotations.
         fps: frames per second.
     """
-    vel = joint_velocities(positions, fps)
-    parts = [positions.flatten(-2), rotations_6d.flatten(-2), vel.flatten(-2),
-             foot_contacts(positions, vel)]
+    root = positions[..., PELVIS, :]  # (..., N, 3)
+    local = positions[..., 1:, :] - root[..., None, :]  # (..., N, 21, 3)
+    vel = joint_velocities(positions, fps)  # (..., N, 22, 3)
+    parts = [root, local.flatten(-2), vel.flatten(-2), rotations_6d.flatten(-2), foot_contacts(positions, vel)]
     return torch.cat(parts, dim=-1)
 
 
+def human_positions(raw: torch.Tensor) -> torch.Tensor:
+    """World joint positions (..., N, 22, 3) from raw human features (..., N, HUMAN_WIDTH):
+    p_0 = r, p_j = r + local_j. Differentiable."""
+    root = raw[..., HUMAN_ROOT]  # (..., N, 3)
+    local = raw[..., HUMAN_LOCAL].reshape(*raw.shape[:-1], NUM_JOINTS - 1, 3)  # (..., N, 21, 3)
+    return torch.cat([root[..., None, :], local + root[..., None, :]], dim=-2)
+
+
+def human_motion(raw: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Raw human features (..., N, HUMAN_WIDTH) -> world positions (..., N, 22, 3) m,
+    global rotations_6d (..., N, 22, 6) (Gram-Schmidt projected), velocities (..., N, 22, 3) m/s
+    and foot_contacts (..., N, 4). Differentiable."""
+    lead = raw.shape[:-1]
+    six = raw[..., HUMAN_ROT].reshape(*lead, NUM_JOINTS, 6)
+    return {"positions": human_positions(raw), "rotations_6d": R2six(six2R(six)),
+            "velocities": raw[..., HUMAN_VEL].reshape(*lead, NUM_JOINTS, 3),
+            "foot_contacts": raw[..., HUMAN_CONTACT]}
+
+
 def object_features(poses: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
-    """Pack objects: poses (..., N, 7) and anchors (..., N, K_o, 3) -> (..., N, OBJECT_WIDTH)."""
+    """Pack objects: poses (..., O, N, 7) and anchors (..., O, N, K_o, 3) -> (..., O, N, OBJECT_WIDTH).
+
+    With no objects (O = 0, where clips store K_o = 0 anchors) the result is (..., 0, N,
+    OBJECT_WIDTH), so clips with and without objects stack and share statistics.
+    """
+    if poses.shape[-3] == 0:
+        return poses.new_zeros((*poses.shape[:-1], OBJECT_WIDTH))
     return torch.cat([poses, anchors.flatten(-2)], dim=-1)
 
 
@@ -186,9 +227,54 @@ def normalize(features: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
     return out * mask[..., None, None].to(out.dtype)
 
 
+def rotate_translate(features: torch.Tensor, yaw: torch.Tensor, shift: torch.Tensor,
+                     max_humans: int) -> torch.Tensor:
+    """Move raw slot features rigidly: rotate by ``yaw`` about +Y through the origin, then shift.
+
+    Every channel follows (root, joints, velocities, rotations, object poses and anchors);
+    contacts and heights do not change. Used to augment VQ-VAE training windows, so the
+    decoder sees each motion at many world placements.
+
+    Args:
+        features: (B, V, N, FEATURE_WIDTH) raw (unnormalised) slot features.
+        yaw: (B,) radians; shift: (B, 3) metres (its y is ignored: the floor stays at y = 0).
+        max_humans: number of human slots.
+    """
+    c, s, zero, one = torch.cos(yaw), torch.sin(yaw), torch.zeros_like(yaw), torch.ones_like(yaw)
+    rot = torch.stack([c, zero, s, zero, one, zero, -s, zero, c], -1).reshape(-1, 1, 1, 3, 3)  # (B, 1, 1, 3, 3)
+    shift = shift * torch.tensor([1.0, 0.0, 1.0], dtype=shift.dtype, device=shift.device)
+    move = shift[:, None, None, :]  # (B, 1, 1, 3)
+
+    def turn(x: torch.Tensor) -> torch.Tensor:  # (B, S, N, M*3) -> same, each 3-vector rotated
+        return (rot @ x.reshape(*x.shape[:3], -1, 3).transpose(-1, -2)).transpose(-1, -2).reshape(x.shape)
+
+    hum, obj = features[:, :max_humans], features[:, max_humans:]
+    six = hum[..., HUMAN_ROT].reshape(*hum.shape[:3], NUM_JOINTS, 3, 2)  # the first two columns of R
+    six = (rot[:, :, :, None] @ six).reshape(*hum.shape[:3], -1)
+    hum = torch.cat([turn(hum[..., HUMAN_ROOT]) + move, turn(hum[..., HUMAN_LOCAL]), turn(hum[..., HUMAN_VEL]),
+                     six, hum[..., HUMAN_CONTACT.start:]], dim=-1)
+    half = yaw / 2
+    q_yaw = torch.stack([torch.cos(half), zero, torch.sin(half), zero], -1)[:, None, None]  # (B, 1, 1, 4)
+    quat = Qmul(q_yaw.expand(*obj.shape[:3], 4), obj[..., 3:7])
+    quat = quat * torch.where(quat[..., :1] < 0, -1.0, 1.0)
+    anchors = turn(obj[..., OBJECT_ANCHORS]) + move.repeat(1, 1, 1, NUM_ANCHORS)
+    obj = torch.cat([turn(obj[..., :3]) + move, quat, anchors, obj[..., OBJECT_WIDTH:]], dim=-1)
+    return torch.cat([hum, obj], dim=1)
+
+
+def unpack_positions(features: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
+                     max_humans: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """World joint positions (B, H, N, 22, 3) and object anchors (B, O, N, K_o, 3), metres, of
+    normalised slot features (B, V, N, FEATURE_WIDTH): the cheap part of :func:`unpack_motion`."""
+    raw = features * std[:, None] + mean[:, None]  # (B, V, N, D)
+    obj = raw[:, max_humans:]
+    return (human_positions(raw[:, :max_humans, :, :HUMAN_WIDTH]),
+            obj[..., OBJECT_ANCHORS].reshape(*obj.shape[:3], NUM_ANCHORS, 3))
+
+
 def unpack_motion(features: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
                   max_humans: int) -> dict[str, torch.Tensor]:
-    """Normalised slot features back to MotionClip fields (differentiable).
+    """Normalised slot features back to MotionClip fields in world units (differentiable).
 
     Rotations are projected onto valid 6D (Gram-Schmidt via ``six2R``) and quaternions
     normalised with w >= 0.
@@ -204,17 +290,10 @@ def unpack_motion(features: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
         object_anchors (B, O, N, K_o, 3) m.
     """
     raw = features * std[:, None] + mean[:, None]  # (B, V, N, D)
-    hum, obj = raw[:, :max_humans], raw[:, max_humans:]
-    lead = hum.shape[:3]
-    six = hum[..., HUMAN_ROT].reshape(*lead, NUM_JOINTS, 6)
+    obj = raw[:, max_humans:]
     pose = obj[..., OBJECT_POSE]
     quat = pose[..., 3:] / pose[..., 3:].norm(dim=-1, keepdim=True).clamp_min(1e-8)
     quat = quat * torch.where(quat[..., :1] < 0, -1.0, 1.0)
-    return {
-        "positions": hum[..., HUMAN_POS].reshape(*lead, NUM_JOINTS, 3),
-        "rotations_6d": R2six(six2R(six)),
-        "velocities": hum[..., HUMAN_VEL].reshape(*lead, NUM_JOINTS, 3),
-        "foot_contacts": hum[..., HUMAN_CONTACT],
-        "object_poses": torch.cat([pose[..., :3], quat], dim=-1),
-        "object_anchors": obj[..., OBJECT_ANCHORS].reshape(*obj.shape[:3], NUM_ANCHORS, 3),
-    }
+    return {**human_motion(raw[:, :max_humans, :, :HUMAN_WIDTH]),
+            "object_poses": torch.cat([pose[..., :3], quat], dim=-1),
+            "object_anchors": obj[..., OBJECT_ANCHORS].reshape(*obj.shape[:3], NUM_ANCHORS, 3)}

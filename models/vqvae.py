@@ -28,9 +28,14 @@ from torch import nn
 from vector_quantize_pytorch import ResidualVQ
 
 from sketch2colab.models.features import (
-    FEATURE_WIDTH, HUMAN_CONTACT, HUMAN_POS, HUMAN_ROT, HUMAN_VEL,
-    HUMAN_WIDTH, OBJECT_WIDTH, slot_types,
+    FEATURE_WIDTH, HUMAN_CONTACT, HUMAN_LOCAL, HUMAN_ROOT, HUMAN_ROT, HUMAN_VEL,
+    HUMAN_WIDTH, OBJECT_WIDTH, slot_types, unpack_positions,
 )
+
+# Units of the world-space loss terms: positions in WORLD_UNIT_M, per-frame differences
+# (velocity / acceleration consistency) in MOTION_UNIT_M, so every term is O(1) at the start.
+WORLD_UNIT_M = 0.1
+MOTION_UNIT_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -50,11 +55,15 @@ class VQVAEConfig:
     kmeans_init: bool = True
     kmeans_iters: int = 10
     dead_code_ratio: float = 0.1
+    weight_root: float = 1.0
     weight_positions: float = 1.0
     weight_rotations: float = 1.0
     weight_velocities: float = 0.5
     weight_contacts: float = 0.2
     weight_objects: float = 1.0
+    weight_world: float = 1.0
+    weight_velocity_consistency: float = 1.0
+    weight_acceleration_consistency: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("max_humans", "width", "latent_dim", "res_blocks", "entity_heads"):
@@ -70,6 +79,9 @@ class VQVAEConfig:
             raise ValueError(f"dead_code_ratio must be in [0, 1), got {self.dead_code_ratio}")
         if not 0.0 < self.codebook_decay < 1.0:
             raise ValueError(f"codebook_decay must be in (0, 1), got {self.codebook_decay}")
+        negative = {k: v for k, v in vars(self).items() if k.startswith("weight_") and v < 0}
+        if negative:
+            raise ValueError(f"loss weights must be >= 0, got {negative}")
 
     @property
     def num_entities(self) -> int:
@@ -148,6 +160,7 @@ class MotionVQVAE(nn.Module):
             decay=c.codebook_decay, commitment_weight=c.commitment_weight, kmeans_init=c.kmeans_init,
             kmeans_iters=c.kmeans_iters, dead_code_threshold_ratio=c.dead_code_ratio,
             sync_codebook=distributed)
+        self.freeze_codebooks = False  # True: no EMA update / dead-code replacement even in train mode
         self.dec_mixer = EntityMixer(c.latent_dim, c.entity_heads)
         self.decoder = _temporal_stack(c.latent_dim, c.width, c.width, c.res_blocks, c.num_down, up=True)
         self.out_human = nn.Linear(c.width, HUMAN_WIDTH)
@@ -182,7 +195,8 @@ class MotionVQVAE(nn.Module):
         hooks = [layer.register_forward_hook(lambda _mod, _inp, out: levels.append(out[0].detach()))
                  for layer in self.quantizer.layers]
         try:
-            z, indices, commit = self.quantizer(latents.reshape(b, t * v, d), mask=token_mask)
+            z, indices, commit = self.quantizer(latents.reshape(b, t * v, d), mask=token_mask,
+                                                freeze_codebook=self.freeze_codebooks)
         finally:
             for hook in hooks:
                 hook.remove()
@@ -212,36 +226,78 @@ class MotionVQVAE(nn.Module):
 
 
 def _masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean squared error over present slots. pred/target (B, S, N, C), mask (B, S)."""
-    err = (pred - target).pow(2).mean(dim=(2, 3))  # (B, S)
+    """Mean squared error over present slots. pred/target (B, S, N, ...), mask (B, S)."""
+    err = (pred - target).pow(2).flatten(3).mean(dim=(2, 3))  # (B, S)
     weight = mask.to(err.dtype)
     return (err * weight).sum() / weight.sum().clamp_min(1.0)
 
 
+def _frame_differences(points: torch.Tensor, order: int) -> torch.Tensor:
+    """``order``-th finite difference along frames of (B, S, N, P, 3) points: (B, S, N - order, P, 3)."""
+    for _ in range(order):
+        points = points[:, :, 1:] - points[:, :, :-1]
+    return points
+
+
+def world_losses(recon: tuple[torch.Tensor, torch.Tensor], target: tuple[torch.Tensor, torch.Tensor],
+                 mask: torch.Tensor, max_humans: int) -> dict[str, torch.Tensor]:
+    """World-space terms on joints and object anchors (the decoded motion later stages use).
+
+    ``world`` = MSE of positions in units of ``WORLD_UNIT_M``; ``velocity_consistency`` and
+    ``acceleration_consistency`` = MSE of the per-frame differences Δp and Δ²p in units of
+    ``MOTION_UNIT_M``: decoded frames must move like the ground truth, which ties
+    neighbouring frames together (a decode that jitters has large Δ²p).
+
+    Args:
+        recon, target: (joint positions (B, H, N, 22, 3), object anchors (B, O, N, K_o, 3)),
+            metres, as :func:`~.features.unpack_positions` gives them.
+        mask: (B, V) present slots.
+    """
+    hm, om = mask[:, :max_humans], mask[:, max_humans:]
+    pairs = [(recon[0], target[0], hm), (recon[1], target[1], om)]
+    out = {}
+    for name, order, unit in (("world", 0, WORLD_UNIT_M), ("velocity_consistency", 1, MOTION_UNIT_M),
+                              ("acceleration_consistency", 2, MOTION_UNIT_M)):
+        terms = [(_masked_mse(_frame_differences(a, order) / unit, _frame_differences(b, order) / unit, m),
+                  m.sum()) for a, b, m in pairs if a.shape[1] and a.shape[2] > order]
+        count = sum((c for _, c in terms), recon[0].new_zeros(()))
+        out[name] = sum((t * c for t, c in terms), count * 0.0) / count.clamp_min(1.0)
+    return out
+
+
+_FEATURE_GROUPS = (("root", (HUMAN_ROOT,)), ("positions", (HUMAN_LOCAL,)),
+                   ("rotations", (HUMAN_ROT,)), ("velocities", (HUMAN_VEL,)), ("contacts", (HUMAN_CONTACT,)))
+
+
 def reconstruction_losses(recon: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
-                          config: VQVAEConfig) -> dict[str, torch.Tensor]:
-    """Per-group reconstruction losses in normalised feature space.
+                          config: VQVAEConfig, mean: torch.Tensor, std: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-group reconstruction losses: normalised feature space plus world-space terms.
 
     Args:
         recon, target: (B, V, N, FEATURE_WIDTH) normalised features.
         mask: (B, V) present slots.
+        mean, std: (V, FEATURE_WIDTH) normalisation (:meth:`FeatureStats.slot_tensors`), to
+            decode world positions for :func:`world_losses`.
 
     Returns:
-        ``positions``, ``rotations``, ``velocities``, ``contacts``, ``objects`` (scalars) and
-        ``recon`` their weighted sum.
+        ``root``, ``positions`` (pelvis-relative joints), ``rotations``, ``velocities``,
+        ``contacts``, ``objects`` (feature MSE), ``world``, ``velocity_consistency``,
+        ``acceleration_consistency`` (:func:`world_losses`) and ``recon`` their weighted sum.
     """
     hm, om = mask[:, :config.max_humans], mask[:, config.max_humans:]
     hr, ht = recon[:, :config.max_humans], target[:, :config.max_humans]
-    losses = {name: _masked_mse(hr[..., sl], ht[..., sl], hm) for name, sl in (
-        ("positions", HUMAN_POS), ("rotations", HUMAN_ROT), ("velocities", HUMAN_VEL),
-        ("contacts", HUMAN_CONTACT))}
+    losses = {name: _masked_mse(torch.cat([hr[..., sl] for sl in slices], -1),
+                                torch.cat([ht[..., sl] for sl in slices], -1), hm)
+              for name, slices in _FEATURE_GROUPS}
     losses["objects"] = _masked_mse(recon[:, config.max_humans:, :, :OBJECT_WIDTH],
                                     target[:, config.max_humans:, :, :OBJECT_WIDTH], om)
-    losses["recon"] = (config.weight_positions * losses["positions"]
-                       + config.weight_rotations * losses["rotations"]
-                       + config.weight_velocities * losses["velocities"]
-                       + config.weight_contacts * losses["contacts"]
-                       + config.weight_objects * losses["objects"])
+    with torch.no_grad():
+        target_world = unpack_positions(target, mean, std, config.max_humans)
+    losses.update(world_losses(unpack_positions(recon, mean, std, config.max_humans), target_world, mask,
+                               config.max_humans))
+    losses["recon"] = sum(getattr(config, f"weight_{name}") * losses[name] for name in (
+        "root", "positions", "rotations", "velocities", "contacts", "objects", "world",
+        "velocity_consistency", "acceleration_consistency"))
     return losses
 
 

@@ -46,7 +46,7 @@ def _plan(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
         raise S2CError("--clips, --vqvae-steps, --align-steps and --workers must be >= 1")
     from sketch2colab.pipelines.training.experiment import load_experiment
 
-    frames = load_experiment(args.config).data.window_frames  # storyboard clips = training windows
+    frames = load_experiment(args.config).data.clip_frames  # N: the clips align and later stages train on
     raw, motion, sb, runs = out / "raw", out / "motion", out / "storyboard", out / "runs"
     data = [f"data.motion_dir={motion / 'core4d'}", f"data.storyboard_dir={sb / 'core4d'}"]
 

@@ -11,7 +11,16 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 @pytest.fixture(scope="session")
 def training_chain(tmp_path_factory):
-    """Tiny motion + storyboard shard folders built once by synth -> ingest -> storyboard."""
+    """Tiny motion + storyboard shard folders built once by synth -> ingest -> storyboard: 30
+    sequences give 120-frame clips with 2 in val (the paper's 80/5/15 split of 30 sequences)."""
     from factories import make_training_chain
 
-    return make_training_chain(tmp_path_factory.mktemp("training_chain"))
+    return make_training_chain(tmp_path_factory.mktemp("training_chain"), sequences=30)
+
+
+@pytest.fixture(scope="session")
+def interhuman_chain(tmp_path_factory):
+    """The same from the generator's InterHuman format: two-person clips without objects (O = 0)."""
+    from factories import make_training_chain
+
+    return make_training_chain(tmp_path_factory.mktemp("interhuman_chain"), sequences=4, source="interhuman")

@@ -472,13 +472,15 @@ def make_still_clip(num_frames: int = 60, humans: int = 2, objects: int = 1, fps
                       object_names=(asset.name,) * objects, dataset="factory")
 
 
-def make_training_chain(root, sequences: int = 10, clip_frames: int = 32, seed: int = 0) -> dict:
-    """Motion and storyboard shard folders made by the real stages: ``s2c synth`` (CORE4D format)
-    -> ``s2c ingest`` -> ``s2c storyboard``, for the training tests.
+def make_training_chain(root, sequences: int = 10, clip_frames: int = 120, seed: int = 0,
+                        source: str = "core4d") -> dict:
+    """Motion and storyboard shard folders made by the real stages: ``s2c synth`` (``source``'s
+    format, core4d or interhuman) -> ``s2c ingest`` -> ``s2c storyboard``, for the training tests.
 
-    Clips are ``clip_frames`` long with stride ``clip_frames`` (storyboards describe whole clips,
-    so align-stage windows equal clips). Ten sequences is the fewest for which the paper's
-    80/5/15 split gives a non-empty val split (one sequence).
+    Clips are ``clip_frames`` long (N = 120, as every config uses) with stride ``clip_frames``
+    (storyboards describe whole clips, so align-stage items equal clips). Ten sequences is the
+    fewest for which the paper's 80/5/15 split gives a non-empty val split (one sequence), 30
+    the fewest for two.
 
     Returns:
         ``{"motion": Path, "storyboard": Path}``.
@@ -489,8 +491,8 @@ def make_training_chain(root, sequences: int = 10, clip_frames: int = 32, seed: 
 
     root = Path(root)
     raw, motion, sb_dir = root / "raw", root / "motion", root / "storyboard"
-    steps = (["synth", "--out", str(raw), "--clips", str(sequences), "--seed", str(seed), "--format", "core4d"],
-             ["ingest", "--source", "core4d", "--root", str(raw / "core4d"), "--out", str(motion),
+    steps = (["synth", "--out", str(raw), "--clips", str(sequences), "--seed", str(seed), "--format", source],
+             ["ingest", "--source", source, "--root", str(raw / source), "--out", str(motion),
               "--clip-frames", str(clip_frames), "--stride", str(clip_frames), "--seed", str(seed)],
              ["storyboard", "--motion", str(motion), "--out", str(sb_dir), "--seed", str(seed)])
     for argv in steps:

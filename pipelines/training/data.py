@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, DistributedSampler
 
+from sketch2colab.datasets.anchors import NUM_ANCHORS
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.motion import MotionClip
 from sketch2colab.datasets.skeleton import TRAJECTORY_JOINTS
@@ -32,10 +33,21 @@ from sketch2colab.storyboard.types import Storyboard
 class DataConfig:
     """Where the shards are and how windows and storyboard arrays are cut.
 
+    One motion folder: ``motion_dir`` (+ ``storyboard_dir``). Several at once (the paper's
+    CORE4D + InterHuman union, Tables S2 / S4): ``motion_dirs`` (+ ``storyboard_dirs``, paired
+    by position); a split is then the union of the folders' splits. Set one form, not both.
+
     Attributes:
         motion_dir: a motion shard folder (``s2c ingest``).
         storyboard_dir: a storyboard shard folder (``s2c storyboard``); "" for motion only.
-        window_frames: N, frames per training window.
+        motion_dirs: several motion shard folders, read together.
+        storyboard_dirs: their storyboard folders, one per motion folder (or none).
+        clip_frames: N, frames of a whole clip: what storyboard stages train on (one clip =
+            one item, clips of another length are left out), what the VQ-VAE is evaluated on
+            and what its latent statistics are computed over. 120 in every config (Table S6).
+        window_frames: frames per VQ-VAE training window (<= clip_frames), cut from the clips
+            every ``window_stride`` frames and at the clip's end, so the windows cover the
+            world-position range of whole clips.
         window_stride: frames between window starts (motion-only stages).
         trajectory_points: P, points each trajectory polyline is resampled to.
         silhouette_size: side the object silhouettes are resized to, pixels.
@@ -43,15 +55,40 @@ class DataConfig:
 
     motion_dir: str = ""
     storyboard_dir: str = ""
-    window_frames: int = 32
-    window_stride: int = 16
+    motion_dirs: tuple[str, ...] = ()
+    storyboard_dirs: tuple[str, ...] = ()
+    clip_frames: int = 120
+    window_frames: int = 120
+    window_stride: int = 30
     trajectory_points: int = 32
     silhouette_size: int = 32
 
     def __post_init__(self) -> None:
-        for name in ("window_frames", "window_stride", "trajectory_points", "silhouette_size"):
+        for name in ("clip_frames", "window_frames", "window_stride", "trajectory_points", "silhouette_size"):
             if getattr(self, name) < 2:
                 raise ConfigError(f"data.{name} must be >= 2, got {getattr(self, name)}")
+        if self.window_frames > self.clip_frames:
+            raise ConfigError(f"data.window_frames ({self.window_frames}) must be <= data.clip_frames "
+                              f"({self.clip_frames}): VQ-VAE windows are cut from whole clips")
+        for name in ("motion_dirs", "storyboard_dirs"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"data.{name} must be a list of folder names, got {value!r}")
+            object.__setattr__(self, name, tuple(value))
+        if self.motion_dirs and (self.motion_dir or self.storyboard_dir):
+            raise ConfigError("set either data.motion_dir (+ storyboard_dir) or data.motion_dirs "
+                              f"(+ storyboard_dirs), not both; got motion_dir={self.motion_dir!r}, "
+                              f"motion_dirs={list(self.motion_dirs)}")
+        if self.storyboard_dirs and len(self.storyboard_dirs) != len(self.motion_dirs):
+            raise ConfigError(f"data.storyboard_dirs needs one folder per data.motion_dirs entry, got "
+                              f"{len(self.storyboard_dirs)} for {len(self.motion_dirs)}")
+
+    @property
+    def folders(self) -> tuple[tuple[str, str], ...]:
+        """(motion folder, storyboard folder or "") pairs, one per source."""
+        if self.motion_dirs:
+            return tuple(zip(self.motion_dirs, self.storyboard_dirs or ("",) * len(self.motion_dirs)))
+        return ((self.motion_dir, self.storyboard_dir),)
 
 
 def resample_polyline(points: np.ndarray, num: int, reference: np.ndarray | None = None) -> np.ndarray:
@@ -104,8 +141,8 @@ def storyboard_arrays(sb: Storyboard, clip: MotionClip, cfg: DataConfig, max_hum
     p, joints = cfg.trajectory_points, list(TRAJECTORY_JOINTS)
     slots = max_humans * len(joints)
     tr_2d, tr_3d = np.zeros((slots, p, 2), np.float32), np.zeros((slots, p, 3), np.float32)
-    tr_mask = np.zeros(slots, bool)
-    tr_interval = np.zeros((slots, 2), np.float32)
+    tr_mask, tr_interval = np.zeros(slots, bool), np.zeros((slots, 2), np.float32)
+    last = max(clip.num_frames - 1, 1)
     for traj in sb.trajectories:
         if traj.joint not in joints or traj.human >= max_humans or len(traj.clean) == 0:
             continue
@@ -121,7 +158,7 @@ def storyboard_arrays(sb: Storyboard, clip: MotionClip, cfg: DataConfig, max_hum
                           torch.from_numpy(clip.object_anchors[:, frames])).numpy()
     return {"kf_2d": np.asarray(sb.keyposes_2d, np.float32), "kf_3d": np.asarray(sb.keyposes_3d, np.float32),
             "kf_vis": np.asarray(sb.keypose_visibility, bool),
-            "kf_time": frames.astype(np.float32) / max(clip.num_frames - 1, 1),
+            "kf_time": frames.astype(np.float32) / last,
             "tr_2d": tr_2d, "tr_3d": tr_3d, "tr_mask": tr_mask, "tr_interval": tr_interval,
             "sil": _resize_masks(np.asarray(sb.silhouettes, np.uint8), cfg.silhouette_size),
             "obj_3d": obj.astype(np.float32), **camera_arrays(sb)}
@@ -143,20 +180,33 @@ def compute_feature_stats(clips: Sequence[MotionClip]) -> FeatureStats:
                                       np.concatenate([o.reshape(-1, o.shape[-1]) for o in obj]))
 
 
+def window_starts(num_frames: int, window: int, stride: int) -> list[int]:
+    """Starts of ``window``-frame windows every ``stride`` frames plus one ending at the last frame."""
+    if num_frames < window:
+        return []
+    starts = list(range(0, num_frames - window + 1, stride))
+    return starts if starts[-1] == num_frames - window else starts + [num_frames - window]
+
+
 class MotionWindowDataset(Dataset):
     """Fixed-length windows of clips, optionally joined with their storyboards.
 
-    Without storyboards every window ``[s, s + N)`` with s a multiple of ``window_stride``
-    is an item. With storyboards (which describe whole clips) a clip is one item and must
-    have exactly N frames; clips without a storyboard are dropped.
+    Without storyboards every window ``[s, s + W)`` with s a multiple of ``window_stride``
+    is an item, plus the window that ends at the clip's last frame (so every frame and the
+    whole world-position range of the clip is covered). With storyboards (which describe
+    whole clips) a clip is one item and must have exactly ``clip_frames`` frames; clips
+    without a storyboard are dropped.
+
+    Args:
+        window_frames: W (default: ``cfg.clip_frames`` with storyboards, else ``cfg.window_frames``).
     """
 
     def __init__(self, clips: Sequence[MotionClip], stats: FeatureStats, cfg: DataConfig,
                  max_humans: int, max_objects: int,
-                 storyboards: Mapping[str, Storyboard] | None = None) -> None:
+                 storyboards: Mapping[str, Storyboard] | None = None, window_frames: int | None = None) -> None:
         self.cfg, self.stats, self.storyboards = cfg, stats, storyboards
         self.max_humans, self.max_objects = max_humans, max_objects
-        n = cfg.window_frames
+        n = self.window_frames = window_frames or (cfg.clip_frames if storyboards is not None else cfg.window_frames)
         if storyboards is not None:
             clips = [c for c in clips if c.clip_id in storyboards and c.num_frames == n]
         self.clips = list(clips)
@@ -164,8 +214,8 @@ class MotionWindowDataset(Dataset):
             if c.num_humans > max_humans or c.num_objects > max_objects:
                 raise InputFormatError(f"clip {c.clip_id!r} has {c.num_humans} humans / {c.num_objects} "
                                        f"objects; raise model.max_humans / max_objects")
-        starts = (lambda c: [0]) if storyboards is not None else (
-            lambda c: range(0, c.num_frames - n + 1, cfg.window_stride))
+        starts = (lambda c: [0]) if storyboards is not None else (lambda c: window_starts(c.num_frames, n,
+                                                                                            cfg.window_stride))
         self.windows = [(i, s) for i, c in enumerate(self.clips) for s in starts(c)]
         self._features = [_raw_features(c) for c in self.clips]
 
@@ -175,7 +225,7 @@ class MotionWindowDataset(Dataset):
     def __getitem__(self, index: int) -> dict:
         ci, start = self.windows[index]
         clip, (hum, obj) = self.clips[ci], self._features[ci]
-        sl = slice(start, start + self.cfg.window_frames)
+        sl = slice(start, start + self.window_frames)
         item = {
             "clip_id": clip.clip_id, "start": start,
             "human_features": (hum[:, sl] - self.stats.human_mean) / self.stats.human_std,
@@ -242,10 +292,10 @@ def collate_batch(items: list[dict], max_humans: int, max_objects: int) -> dict:
              "start": torch.tensor([it["start"] for it in items]),
              "features": torch.stack([f for f, _ in packed]).float(),
              "entity_mask": torch.stack([m for _, m in packed])}
-    n_anchor = max(it["object_anchors"].shape[2] for it in items)
     batch["positions"] = torch.from_numpy(_pad_axis([it["positions"] for it in items], 0, max_humans))
     batch["object_poses"] = torch.from_numpy(_pad_axis([it["object_poses"] for it in items], 0, max_objects))
-    anchors = [np.pad(a, ((0, 0), (0, 0), (0, n_anchor - a.shape[2]), (0, 0))) for a in
+    # clips without objects store K_o = 0 anchors: pad every clip to NUM_ANCHORS
+    anchors = [np.pad(a, ((0, 0), (0, 0), (0, NUM_ANCHORS - a.shape[2]), (0, 0))) for a in
                (it["object_anchors"] for it in items)]
     batch["object_anchors"] = torch.from_numpy(_pad_axis(anchors, 0, max_objects))
     if "kf_2d" in items[0]:
@@ -298,20 +348,39 @@ class ResumableSampler(DistributedSampler):
 
 
 def read_split(cfg: DataConfig, split: str, with_storyboards: bool) -> tuple[list[MotionClip], dict | None]:
-    """Clips of one split from ``cfg.motion_dir`` and, if asked, their storyboards by clip id."""
+    """Clips of one split from every motion folder of ``cfg`` and, if asked, their storyboards by clip id."""
+    clips: list[MotionClip] = []
+    boards: dict[str, Storyboard] | None = {} if with_storyboards else None
+    for motion_dir, storyboard_dir in cfg.folders:
+        more, more_boards = _read_folder(motion_dir, storyboard_dir, split, with_storyboards)
+        clips += more
+        if boards is not None:
+            boards.update(more_boards)
+    ids = [c.clip_id for c in clips]
+    if len(set(ids)) != len(ids):
+        dup = sorted({i for i in ids if ids.count(i) > 1})[:3]
+        raise InputFormatError(f"clip ids {dup} appear in more than one of data.motion_dirs "
+                               f"{[m for m, _ in cfg.folders]}; list each motion folder once")
+    return clips, boards
+
+
+def _read_folder(motion_dir: str, storyboard_dir: str, split: str,
+                 with_storyboards: bool) -> tuple[list[MotionClip], dict]:
     from sketch2colab.datasets.motion_shards import load_motion_folder
 
-    if not cfg.motion_dir:
-        raise ConfigError("data.motion_dir is not set; pass --set data.motion_dir=MOTION_DIR")
-    if not Path(cfg.motion_dir).is_dir():
-        raise InputFormatError(f"{cfg.motion_dir}: motion folder not found; run `s2c ingest` first")
-    clips = list(load_motion_folder(cfg.motion_dir, split))
+    if not motion_dir:
+        raise ConfigError("data.motion_dir is not set; pass --set data.motion_dir=MOTION_DIR "
+                          "(or data.motion_dirs=[...] for several folders)")
+    if not Path(motion_dir).is_dir():
+        raise InputFormatError(f"{motion_dir}: motion folder not found; run `s2c ingest` first")
+    clips = list(load_motion_folder(motion_dir, split))
     if not with_storyboards:
-        return clips, None
-    if not cfg.storyboard_dir:
-        raise ConfigError("data.storyboard_dir is not set; pass --set data.storyboard_dir=SB_DIR")
-    if not Path(cfg.storyboard_dir).is_dir():
-        raise InputFormatError(f"{cfg.storyboard_dir}: storyboard folder not found; run `s2c storyboard` first")
+        return clips, {}
+    if not storyboard_dir:
+        raise ConfigError(f"no storyboard folder for motion folder {motion_dir}; pass --set "
+                          "data.storyboard_dir=SB_DIR (or data.storyboard_dirs=[...], one per motion folder)")
+    if not Path(storyboard_dir).is_dir():
+        raise InputFormatError(f"{storyboard_dir}: storyboard folder not found; run `s2c storyboard` first")
     from sketch2colab.storyboard.shards import load_storyboard_folder
 
-    return clips, {sb.clip_id: sb for sb in load_storyboard_folder(cfg.storyboard_dir, split)}
+    return clips, {sb.clip_id: sb for sb in load_storyboard_folder(storyboard_dir, split)}

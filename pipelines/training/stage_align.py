@@ -1,9 +1,16 @@
 """``s2c train align``: the paired 2D/3D storyboard encoders, the lift and f_γ (Supp. S2.4, S2.5.5, S4.2).
 
 Loss = Σ_y InfoNCE(s_y^2D, s_y^3D) (L_align, y ∈ {kf, tr, o}) + w_lift (keypose + trajectory
-lift MSE, metres²) + w_lat L_lat (Eq. S34, only with ``vqvae_checkpoint``: z comes from the
-frozen VQ-VAE encoder). Evaluation on val: 2D->3D retrieval top-1 / top-5 per condition and
-lift MPJPE (mm) of keyposes and trajectories.
+lift MSE, metres², + w_bone × the bone-length prior of ``models/lift.py``) + w_lat L_lat
+(Eq. S34, only with ``vqvae_checkpoint``: f_γ reads the STANDARDISED latent z̃ of the frozen
+VQ-VAE, :class:`~sketch2colab.models.decoder_api.FrozenDecoder`). Items are whole
+``data.clip_frames``-frame clips with their storyboards. Evaluation on val: 2D->3D retrieval
+top-1 / top-5 per condition and lift MPJPE (mm, world coordinates) of keyposes and trajectories.
+
+The frozen VQ-VAE is held by the stage, not by the trained model: its weights are not in
+align checkpoints, which record its checkpoint folder and fingerprint instead
+(``config.json``: ``vqvae_checkpoint``, ``vqvae_fingerprint``, ``latent_dim``);
+:class:`~sketch2colab.models.decoder_api.FrozenAligner` loads them back.
 """
 
 from __future__ import annotations
@@ -16,12 +23,13 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from sketch2colab.datasets.errors import ConfigError
+from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.motion import MotionClip
 from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.models.align import (CONDITIONS, AlignConfig, StoryboardAligner, condition_masks,
                                        info_nce, latent_loss)
 from sketch2colab.models.decoder_api import FrozenDecoder
+from sketch2colab.models.lift import bone_length_loss
 from sketch2colab.pipelines.config import config_to_dict
 from sketch2colab.pipelines.training.data import (DataConfig, MotionWindowDataset, collate_batch,
                                                   compute_feature_stats, read_split)
@@ -31,7 +39,11 @@ from sketch2colab.storyboard.types import Storyboard
 
 @dataclass(frozen=True)
 class AlignStageConfig:
-    """``[align]``: ``[align.model]``, ``[align.train]`` and the VQ-VAE run f_γ reads z from ("" = no f_γ)."""
+    """``[align]``: ``[align.model]``, ``[align.train]`` and the VQ-VAE run f_γ reads z̃ from.
+
+    ``vqvae_checkpoint`` is a ``s2c train vqvae`` run or checkpoint folder, relative to the
+    working directory; "" trains without f_γ.
+    """
 
     model: AlignConfig = field(default_factory=AlignConfig)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(out_dir="runs/tiny/align", lr=1e-4))
@@ -39,20 +51,38 @@ class AlignStageConfig:
 
 
 class AlignModel(nn.Module):
-    """The trainable aligner plus, optionally, the frozen VQ-VAE that supplies z for f_γ."""
+    """The trainable aligner. The frozen VQ-VAE stays outside (the stage encodes z̃ and passes it in)."""
 
-    def __init__(self, cfg: AlignConfig, decoder: FrozenDecoder | None) -> None:
+    def __init__(self, cfg: AlignConfig, latent_dim: int | None) -> None:
         super().__init__()
-        self.aligner = StoryboardAligner(cfg, decoder.config.latent_dim if decoder is not None else None)
-        self.decoder = decoder
+        self.aligner = StoryboardAligner(cfg, latent_dim)
 
-    def forward(self, batch: dict) -> dict:
+    def forward(self, batch: dict, z_std: torch.Tensor | None = None) -> dict:
         out = {"s2d": self.aligner.encode_2d(batch), "s3d": self.aligner.encode_3d(batch)}
-        if self.decoder is not None:
-            with torch.no_grad():
-                z = self.decoder.encode(batch["features"], batch["entity_mask"])
-            out["f_z"] = self.aligner.project_latent(z, batch["entity_mask"])
+        if z_std is not None:
+            out["f_z"] = self.aligner.project_latent(z_std, batch["entity_mask"])
         return out
+
+
+def load_frozen_decoder(config: "AlignStageConfig", model: AlignConfig) -> FrozenDecoder | None:
+    """The VQ-VAE named by ``align.vqvae_checkpoint`` (None when it is ""), checked against the aligner's slots."""
+    value = config.vqvae_checkpoint
+    if not value:
+        return None
+    path = Path(value)
+    hint = (f"align.vqvae_checkpoint = {value!r} ({path.resolve()}, relative to the working directory "
+            f"{Path.cwd()})")
+    if not path.exists():
+        raise ConfigError(f"{hint} does not exist; train the VQ-VAE first (`s2c train vqvae`) or pass --set "
+                          f"align.vqvae_checkpoint=VQVAE_RUN_DIR (\"\" trains without f_γ)")
+    try:
+        decoder = FrozenDecoder.load(path)
+    except InputFormatError as err:
+        raise InputFormatError(f"{hint}: {err}") from None
+    if (decoder.config.max_humans, decoder.config.max_objects) != (model.max_humans, model.max_objects):
+        raise ConfigError(f"align.model max_humans/max_objects {(model.max_humans, model.max_objects)} must match "
+                          f"the VQ-VAE checkpoint's {(decoder.config.max_humans, decoder.config.max_objects)}")
+    return decoder
 
 
 def lift_errors(s2d: dict, batch: dict) -> dict[str, torch.Tensor]:
@@ -82,18 +112,21 @@ class AlignStage:
             raise ConfigError(f"align.model trajectory_points/silhouette_size {(m.trajectory_points, m.silhouette_size)} "
                               f"must equal data's {(data.trajectory_points, data.silhouette_size)}")
         self.data, self.config, self.train = data, config, config.train
+        self.decoder = load_frozen_decoder(config, m)
         if clips is None:
             read = {s: read_split(data, s, True) for s in ("train", "val")}
             clips, storyboards = {s: r[0] for s, r in read.items()}, {s: r[1] for s, r in read.items()}
         self.clips, self.storyboards = clips, storyboards
-        self.decoder = FrozenDecoder.load(config.vqvae_checkpoint) if config.vqvae_checkpoint else None
-        if self.decoder is not None and (self.decoder.config.max_humans, self.decoder.config.max_objects) != (
-                m.max_humans, m.max_objects):
-            raise ConfigError("align.model max_humans/max_objects must match the VQ-VAE checkpoint's")
         self.stats = self.decoder.stats if self.decoder is not None else compute_feature_stats(clips["train"])
 
     def build_model(self) -> nn.Module:
-        return AlignModel(self.config.model, self.decoder)
+        return AlignModel(self.config.model, self.decoder.config.latent_dim if self.decoder is not None else None)
+
+    def latents(self, batch: dict) -> torch.Tensor | None:
+        """z̃ (B, T_lat, V, d) of the batch's clips from the frozen VQ-VAE (None without one)."""
+        if self.decoder is None:
+            return None
+        return self.decoder.to(batch["features"].device).encode(batch["features"], batch["entity_mask"])
 
     def build_loader(self, split: str, rank: int = 0, world: int = 1) -> DataLoader:
         m = self.config.model
@@ -104,13 +137,15 @@ class AlignStage:
 
     def train_step(self, model: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
         m = self.config.model
-        out = model(batch)
+        out = model(batch, self.latents(batch))
         masks = condition_masks(batch)
         parts = {f"nce_{y}": info_nce(out["s2d"][y], out["s3d"][y], m.temperature, masks[y]) for y in CONDITIONS}
         err = lift_errors(out["s2d"], batch)
         parts["lift_kf"] = _masked_mean(err["kf"].pow(2), err["kf_mask"])
         parts["lift_tr"] = _masked_mean(err["tr"].pow(2), err["tr_mask"])
-        loss = sum(parts[f"nce_{y}"] for y in CONDITIONS) + m.weight_lift * (parts["lift_kf"] + parts["lift_tr"])
+        parts["lift_bone"] = bone_length_loss(out["s2d"]["kf_3d"], err["kf_mask"][..., 0])
+        lift = parts["lift_kf"] + parts["lift_tr"] + m.weight_bone * parts["lift_bone"]
+        loss = sum(parts[f"nce_{y}"] for y in CONDITIONS) + m.weight_lift * lift
         if "f_z" in out:
             parts["latent"] = latent_loss(out["f_z"], out["s3d"], masks, m.temperature, m.lambda_nce)
             loss = loss + m.weight_latent * parts["latent"]
@@ -122,7 +157,7 @@ class AlignStage:
         s2, s3, ms, errs = {y: [] for y in CONDITIONS}, {y: [] for y in CONDITIONS}, {y: [] for y in CONDITIONS}, []
         for batch in loader:
             batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-            out, masks = model(batch), condition_masks(batch)
+            out, masks = model(batch, self.latents(batch)), condition_masks(batch)
             for y in CONDITIONS:
                 s2[y].append(out["s2d"][y].float())
                 s3[y].append(out["s3d"][y].float())
@@ -152,11 +187,13 @@ class AlignStage:
         return "\n".join(lines)
 
     def save_checkpoint(self, model: nn.Module, folder: Path) -> None:
-        atomic_write_json(folder / "config.json", {"stage": self.name, "model": config_to_dict(self.config.model),
-                                                   "data": config_to_dict(self.data),
-                                                   "train": config_to_dict(self.train),
-                                                   "vqvae_checkpoint": self.config.vqvae_checkpoint})
-        atomic_write_json(folder / "stats.json", self.stats.to_dict())
+        dec = self.decoder
+        atomic_write_json(folder / "config.json", {
+            "stage": self.name, "model": config_to_dict(self.config.model), "data": config_to_dict(self.data),
+            "train": config_to_dict(self.train),
+            "vqvae_checkpoint": str(dec.checkpoint) if dec is not None else "",
+            "vqvae_fingerprint": dec.fingerprint if dec is not None else "",
+            "latent_dim": dec.config.latent_dim if dec is not None else None})
 
 
 def retrieval_topk(query: torch.Tensor, keys: torch.Tensor, mask: torch.Tensor, prefix: str = "",

@@ -14,7 +14,7 @@ import torch
 import torch.multiprocessing as mp
 from safetensors.torch import load_file
 
-from sketch2colab.datasets.errors import ConfigError
+from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.models.decoder_api import FrozenDecoder
 from sketch2colab.pipelines.cli import main
@@ -76,7 +76,8 @@ def test_cli_trains_both_stages_and_writes_run_folders(trained):
         assert json.loads((run / "latest.json").read_text()) == {"step": steps,
                                                                  "checkpoint": f"checkpoints/step-{steps:06d}"}
         folder = run / "checkpoints" / f"step-{steps:06d}"
-        for name in ("model.safetensors", "ema.safetensors", "state.pt", "config.json", "stats.json"):
+        extra = ("stats.json", "latent_stats.json") if stage == "vqvae" else ()
+        for name in ("model.safetensors", "ema.safetensors", "state.pt", "config.json") + extra:
             assert (folder / name).is_file(), folder / name
         config = json.loads((folder / "config.json").read_text())
         assert config["stage"] == stage and config["train"]["steps"] == steps
@@ -87,8 +88,8 @@ def test_cli_trains_both_stages_and_writes_run_folders(trained):
 
 def test_cli_reports_val_figures_in_metrics_csv(trained):
     vq = {n: v for s, n, v in _rows(trained["vqvae"], "val") if s == 4}
-    for name in ("mpjpe_mm", "object_position_error_mm", "codebook_usage_l0", "perplexity_l0",
-                 "codebook_usage_l1", "perplexity_l1"):
+    for name in ("mpjpe_mm", "object_position_error_mm", "accel_mm", "accel_gt_mm", "accel_ratio",
+                 "codebook_usage_l0", "perplexity_l0", "codebook_usage_l1", "perplexity_l1"):
         assert np.isfinite(vq[name]), name
     assert 0 < vq["codebook_usage_l0"] <= 1 and 1 <= vq["perplexity_l0"] <= 32
     al = {n: v for s, n, v in _rows(trained["align"], "val") if s == 3}
@@ -104,6 +105,7 @@ def test_cli_prints_the_figures_at_the_end(training_chain, trained, tmp_path, ca
     assert main(_argv("vqvae", sets)) == 0
     out = capsys.readouterr().out
     assert "val MPJPE:" in out and "val object position error:" in out and "codebook level 1:" in out
+    assert "val mean |Δ²p|: decoded" in out
     sets = _data(training_chain) + SMALL_ALIGN + [f"align.train.out_dir={tmp_path / 'al'}", "align.train.steps=1",
                                                  "align.vqvae_checkpoint="]
     assert main(_argv("align", sets)) == 0
@@ -118,7 +120,8 @@ def test_frozen_decoder_loads_and_decodes_to_motion(training_chain, trained):
     z, mask = decoder.encode_clip(torch.tensor(clip.positions), torch.tensor(clip.rotations_6d),
                                   torch.tensor(clip.object_poses), torch.tensor(clip.object_anchors), clip.fps)
     cfg = decoder.config
-    assert z.shape == (1, cfg.num_latent(clip.num_frames), cfg.num_entities, cfg.latent_dim)
+    assert clip.num_frames == 120 and z.shape == (1, 30, 3, cfg.latent_dim)  # T_lat = N / 2**num_down
+    assert z.shape[1:] == decoder.latent_shape(clip.num_frames)
     z = z.clone().requires_grad_(True)
     motion = decoder.decode(z, mask)
     n = clip.num_frames
@@ -127,8 +130,85 @@ def test_frozen_decoder_loads_and_decodes_to_motion(training_chain, trained):
     assert motion["object_anchors"].shape == (1, 1, n) + clip.object_anchors.shape[2:]
     assert all(torch.isfinite(v).all() for v in motion.values())
     torch.testing.assert_close(motion["object_poses"][..., 3:].norm(dim=-1), torch.ones(1, 1, n))
-    motion["positions"].sum().backward()  # guidance differentiates D(z) with respect to z
+    motion["positions"].sum().backward()  # guidance differentiates D(z̃) with respect to z̃
     assert z.grad is not None and z.grad.abs().sum() > 0
+
+
+def _val_batch(chain, decoder: FrozenDecoder, split: str = "train") -> dict:
+    from sketch2colab.pipelines.training.data import DataConfig, MotionWindowDataset, collate_batch, read_split
+
+    clips, _ = read_split(DataConfig(motion_dir=str(chain["motion"])), split, False)
+    c = decoder.config
+    ds = MotionWindowDataset(clips, decoder.stats, DataConfig(), c.max_humans, c.max_objects, window_frames=120)
+    return collate_batch([ds[i] for i in range(len(ds))], c.max_humans, c.max_objects)
+
+
+def test_frozen_decoder_gives_standardised_latents(training_chain, trained):
+    decoder = FrozenDecoder.load(trained["vqvae"])
+    batch = _val_batch(training_chain, decoder)
+    mask = batch["entity_mask"].clone()
+    mask[0, 2] = False  # drop one clip's object: its slot must be exactly 0
+    z_std = decoder.encode(batch["features"], mask)
+    assert z_std[0, :, 2].abs().max() == 0
+    # the latent statistics are those of z over the training clips: there z̃ has mean 0, std 1
+    tok = batch["entity_mask"][:, None, :, None].expand_as(z_std)
+    z_all = decoder.encode(batch["features"], batch["entity_mask"])
+    human = z_all[:, :, :2][tok[:, :, :2]].reshape(-1, decoder.config.latent_dim)
+    np.testing.assert_allclose(human.mean(0).numpy(), 0.0, atol=1e-3)
+    np.testing.assert_allclose(human.std(0, unbiased=False).numpy(), 1.0, atol=1e-3)
+    raw = decoder.encode_raw(batch["features"], mask)
+    torch.testing.assert_close(decoder.destandardize(z_std, mask), raw)
+    a, b = decoder.decode(z_std, mask), decoder.decode_raw(raw, mask)
+    torch.testing.assert_close(a["positions"], b["positions"])
+    stats = json.loads((harness.latest_checkpoint(trained["vqvae"]) / "latent_stats.json").read_text())
+    assert len(stats["human_mean"]) == decoder.config.latent_dim
+
+
+def test_frozen_decoder_cannot_be_unfrozen(training_chain, trained):
+    decoder = FrozenDecoder.load(trained["vqvae"])
+    assert not isinstance(decoder, torch.nn.Module)  # a model holding it does not register it
+    before = {k: v.clone() for k, v in decoder.state_dict().items()}
+    decoder.train()
+    assert not decoder.model.training
+    decoder.model.train()  # even reaching inside, the quantiser's codebooks do not move
+    batch = _val_batch(training_chain, decoder)
+    for _ in range(3):
+        decoder.model(batch["features"], batch["entity_mask"])
+    _assert_same_weights(decoder.state_dict(), before)
+    assert FrozenDecoder.load(trained["vqvae"]).fingerprint == decoder.fingerprint  # stable across loads
+    holder = torch.nn.Module()
+    holder.decoder = decoder
+    assert list(holder.state_dict()) == [] and list(holder.parameters()) == []
+
+
+def test_align_leaves_the_vqvae_bit_identical_and_records_it_by_fingerprint(training_chain, trained, tmp_path):
+    from sketch2colab.models.decoder_api import FrozenAligner
+    from sketch2colab.pipelines.training.stage_align import AlignStage
+
+    config = load_experiment(CONFIG, _data(training_chain) + SMALL_ALIGN + [
+        f"align.train.out_dir={tmp_path / 'al'}", "align.train.steps=3", f"align.vqvae_checkpoint={trained['vqvae']}"])
+    stage = AlignStage(config.data, config.align)
+    before = {k: v.clone() for k, v in stage.decoder.state_dict().items()}
+    on_disk = load_file(str(harness.latest_checkpoint(trained["vqvae"]) / "ema.safetensors"))
+    harness.fit(stage)  # calls train() on the align model every step
+    _assert_same_weights(stage.decoder.state_dict(), before)  # weights and EMA codebooks
+    _assert_same_weights(stage.decoder.state_dict(), on_disk)
+    folder = harness.latest_checkpoint(tmp_path / "al")
+    for name in ("model.safetensors", "ema.safetensors"):
+        keys = load_file(str(folder / name)).keys()
+        assert keys and all(k.startswith("aligner.") for k in keys)  # no VQ-VAE copy
+    info = json.loads((folder / "config.json").read_text())
+    decoder = FrozenDecoder.load(trained["vqvae"])
+    assert info["vqvae_fingerprint"] == decoder.fingerprint
+    assert Path(info["vqvae_checkpoint"]) == harness.latest_checkpoint(trained["vqvae"]).resolve()
+    aligner = FrozenAligner.load(tmp_path / "al", decoder=decoder)
+    assert not aligner.aligner.training and not any(p.requires_grad for p in aligner.parameters())
+    batch = _val_batch(training_chain, decoder)
+    f = aligner.project_latent(decoder.encode(batch["features"], batch["entity_mask"]), batch["entity_mask"])
+    assert f.shape == (len(batch["features"]), 32)
+    other = FrozenDecoder.load(harness.latest_checkpoint(trained["vqvae"]).parent / "step-000002")
+    with pytest.raises(InputFormatError, match="fingerprint"):
+        aligner.check_decoder(other)
 
 
 def test_cli_resume_equals_uninterrupted(training_chain, tmp_path):
@@ -172,9 +252,14 @@ def test_interrupted_run_resumes_exactly(training_chain, tmp_path, monkeypatch):
     _assert_same_weights(_weights(part, "ema.safetensors"), _weights(full, "ema.safetensors"))
 
 
-def test_cli_user_errors_exit_2(training_chain, trained, tmp_path, capsys):
+def test_cli_user_errors_exit_2(training_chain, trained, tmp_path, capsys, monkeypatch):
     assert main(_argv("vqvae", [f"vqvae.train.out_dir={tmp_path}"])) == 2
     assert "data.motion_dir is not set" in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path)  # the default align.vqvae_checkpoint, runs/tiny/vqvae, is not here
+    assert main(_argv("align", _data(training_chain) + [f"align.train.out_dir={tmp_path / 'al'}"])) == 2
+    err = capsys.readouterr().err
+    assert "align.vqvae_checkpoint = 'runs/tiny/vqvae'" in err and "relative to the working directory" in err
+    assert len(err.strip().splitlines()) == 1
     assert main(_argv("vqvae", trained["vq_sets"])) == 2  # the run exists and --resume was not given
     err = capsys.readouterr().err
     assert "already holds a run; pass --resume" in err and len(err.strip().splitlines()) == 1
@@ -248,7 +333,8 @@ def test_configs_load_and_paper_carries_supp_s42_values():
     tiny = load_experiment(CONFIG)
     assert tiny.data.window_frames % 2 ** tiny.vqvae.model.num_down == 0
     paper = load_experiment(Path(CONFIG).with_name("paper.toml"))
-    assert paper.data.window_frames == 120  # N (Table S6)
+    assert tiny.data.clip_frames == paper.data.clip_frames == 120  # N in every config (Table S6)
+    assert tiny.data.clip_frames // 2 ** tiny.vqvae.model.num_down == 30  # T_lat
     a = paper.align
     assert (a.train.lr, a.train.batch_size, a.train.steps) == (1e-4, 64, 100_000)  # Supp. S4.2
     assert (a.model.embed_dim, a.model.temperature, a.model.lambda_nce) == (256, 0.07, 0.1)  # S2.5.5
