@@ -35,8 +35,8 @@ from safetensors.torch import load_file
 
 from sketch2colab.datasets.errors import InputFormatError
 from sketch2colab.models.align import AlignConfig, StoryboardAligner
-from sketch2colab.models.features import (FeatureStats, human_features, normalize, object_features,
-                                          pack_entities, unpack_motion)
+from sketch2colab.models.features import (FEATURE_VERSION, FeatureStats, human_features, normalize,
+                                          object_features, pack_entities, unpack_motion)
 from sketch2colab.models.latents import LatentStats, destandardize, standardize
 from sketch2colab.models.vqvae import MotionVQVAE, VQVAEConfig
 
@@ -110,6 +110,9 @@ class FrozenDecoder:
     def load(cls, run_or_checkpoint_dir: str | Path, device: str | torch.device = "cpu") -> "FrozenDecoder":
         """Load from a ``s2c train vqvae`` run or checkpoint folder (EMA weights when present)."""
         folder, info, state = _read_checkpoint(run_or_checkpoint_dir, "vqvae", ("stats.json", "latent_stats.json"))
+        if info.get("feature_version", 1) != FEATURE_VERSION:
+            raise InputFormatError(f"{folder}: VQ-VAE of feature layout {info.get('feature_version', 1)}, this "
+                                   f"toolkit reads layout {FEATURE_VERSION}; retrain it with `s2c train vqvae`")
         model = MotionVQVAE(_build_config(VQVAEConfig, info["model"]))
         try:
             model.load_state_dict(state)

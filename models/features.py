@@ -41,6 +41,9 @@ from sketch2colab.datasets.rotations import Qmul, R2six, six2R
 from sketch2colab.datasets.skeleton import ANKLES, FEET, NUM_JOINTS, PELVIS
 
 ENTITY_PAD, ENTITY_HUMAN, ENTITY_OBJECT = 0, 1, 2
+# Version of the channel layout below, recorded in VQ-VAE checkpoints (1: absolute world
+# positions, velocities, rotations, contacts; 2: root trajectory + pelvis-relative joints).
+FEATURE_VERSION = 2
 
 # Joints whose ground contact is a feature: left/right ankle, left/right foot.
 CONTACT_JOINTS: tuple[int, ...] = ANKLES + FEET

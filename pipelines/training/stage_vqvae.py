@@ -29,7 +29,8 @@ from torch.utils.data import DataLoader
 from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.datasets.motion import MotionClip
 from sketch2colab.datasets.shard_folder import atomic_write_json
-from sketch2colab.models.features import FeatureStats, normalize, rotate_translate, unpack_motion
+from sketch2colab.models.features import (FEATURE_VERSION, FeatureStats, normalize, rotate_translate,
+                                          unpack_motion)
 from sketch2colab.models.latents import LatentStats
 from sketch2colab.models.vqvae import MotionVQVAE, VQVAEConfig, codebook_statistics, reconstruction_losses
 from sketch2colab.pipelines.config import config_to_dict
@@ -161,7 +162,8 @@ class VQVAEStage:
         return latent_statistics(model, loader)
 
     def save_checkpoint(self, model: nn.Module, folder: Path) -> None:
-        atomic_write_json(folder / CONFIG_FILE, {"stage": self.name, "model": config_to_dict(self.config.model),
+        atomic_write_json(folder / CONFIG_FILE, {"stage": self.name, "feature_version": FEATURE_VERSION,
+                                                 "model": config_to_dict(self.config.model),
                                                  "data": config_to_dict(self.data),
                                                  "train": config_to_dict(self.train)})
         atomic_write_json(folder / STATS_FILE, self.stats.to_dict())

@@ -181,6 +181,21 @@ def test_frozen_decoder_cannot_be_unfrozen(training_chain, trained):
     assert list(holder.state_dict()) == [] and list(holder.parameters()) == []
 
 
+def test_frozen_decoder_refuses_checkpoints_it_cannot_read(trained, tmp_path):
+    import shutil
+
+    folder = tmp_path / "old"
+    shutil.copytree(harness.latest_checkpoint(trained["vqvae"]), folder)
+    info = json.loads((folder / "config.json").read_text())
+    del info["feature_version"]  # a checkpoint of the first feature layout (absolute positions)
+    (folder / "config.json").write_text(json.dumps(info))
+    with pytest.raises(InputFormatError, match="feature layout 1"):
+        FrozenDecoder.load(folder)
+    (folder / "latent_stats.json").unlink()
+    with pytest.raises(InputFormatError, match="latent_stats.json"):
+        FrozenDecoder.load(folder)
+
+
 def test_align_leaves_the_vqvae_bit_identical_and_records_it_by_fingerprint(training_chain, trained, tmp_path):
     from sketch2colab.models.decoder_api import FrozenAligner
     from sketch2colab.pipelines.training.stage_align import AlignStage
