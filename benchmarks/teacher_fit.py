@@ -130,7 +130,7 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     motion, sb_dir = build_data(out, args.sequences, args.seed)
-    data = [f"data.motion_dir={motion}", f"data.storyboard_dir={sb_dir}", "data.window_frames=120"]
+    data = [f"data.motion_dir={motion}", f"data.storyboard_dir={sb_dir}"]
     vq = Path(args.vqvae) if args.vqvae else train_within("vqvae", data + args.overrides, args.vqvae_minutes,
                                                           out, args.calibrate_s)
     al = Path(args.align) if args.align else train_within("align", data + [f"align.vqvae_checkpoint={vq}"]

@@ -48,7 +48,7 @@ CONDITIONS = {  # name -> (OMP_NUM_THREADS or None for torch's default, load tor
 
 def build_data(out: Path, clips: int) -> Path:
     """The demo's CORE4D motion folder: synth + ingest with the tiny window and half stride."""
-    frames = load_experiment("tiny").data.window_frames
+    frames = load_experiment("tiny").data.clip_frames
     if s2c(["synth", "--out", str(out / "raw"), "--clips", str(clips), "--format", "core4d"]):
         raise SystemExit("synth failed")
     motion = out / "motion"

@@ -28,10 +28,7 @@ from safetensors.torch import load_file
 from sketch2colab.datasets.errors import InputFormatError
 from sketch2colab.models.ctmc import CTMC, CTMCConfig, Decode, grid_index, kolmogorov_step, path_rollout
 
-try:
-    from sketch2colab.models.decoder_api import checkpoint_folder
-except ImportError:  # before issue 16 the helper is private
-    from sketch2colab.models.decoder_api import _checkpoint_folder as checkpoint_folder
+from sketch2colab.models.decoder_api import checkpoint_folder
 
 # ctmc_step(pi, z, motion, t, delta) -> next pi, as ``models/sampler.py`` calls it
 CTMCStep = Callable[[torch.Tensor, torch.Tensor, dict, torch.Tensor, float], torch.Tensor]

@@ -95,12 +95,12 @@ class RunGenerator:
 
     @property
     def latent_shape(self) -> tuple[int, int, int]:
-        return self.frozen.decoder.latent_shape(self.data.window_frames)
+        return self.frozen.decoder.latent_shape(self.data.clip_frames)
 
     def _prepare(self, request: SampleRequest):
         batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v
                  for k, v in storyboard_only(request.batch, self.oracle).items()}
-        cond = build_conditions(batch, self.frozen.aligner, self.data.window_frames, self.oracle)
+        cond = build_conditions(batch, self.frozen.aligner, self.data.clip_frames, self.oracle)
         return batch, cond, batch["entity_mask"]
 
     def _decoded(self, z: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -126,8 +126,8 @@ def _items(pairs: Sequence[tuple[Storyboard, MotionClip]], generator) -> list[di
     ds = MotionWindowDataset([clip for _, clip in pairs], generator.frozen.decoder.stats, generator.data,
                              c.max_humans, c.max_objects, storyboards={sb.clip_id: sb for sb, _ in pairs})
     if len(ds) != len(pairs):
-        bad = [clip.clip_id for _, clip in pairs if clip.num_frames != generator.data.window_frames]
-        raise InputFormatError(f"clips {bad[:3]} have another length than the {generator.data.window_frames} "
+        bad = [clip.clip_id for _, clip in pairs if clip.num_frames != generator.data.clip_frames]
+        raise InputFormatError(f"clips {bad[:3]} have another length than the {generator.data.clip_frames} "
                                f"frames the generator was trained on")
     return [ds[i] for i in range(len(ds))]
 

@@ -84,7 +84,7 @@ def collate_phase_batch(items: list[dict], max_humans: int, max_objects: int) ->
 
 def phase_dataset(data: DataConfig, stats: FeatureStats, max_humans: int, max_objects: int, split: str,
                   num_states: int, labels: PhaseLabelConfig, truth_root: str = "") -> PhaseClipDataset:
-    """The :class:`PhaseClipDataset` of one split (clips of exactly ``data.window_frames`` frames)."""
+    """The :class:`PhaseClipDataset` of one split (clips of exactly ``data.clip_frames`` frames)."""
     clips, boards = read_split(data, split, True)
     return PhaseClipDataset(clips, stats, data, max_humans, max_objects, boards, object_boxes(data.motion_dir),
                             num_states, labels, truth_root)

@@ -241,12 +241,12 @@ class MotionWindowDataset(Dataset):
 def why_no_items(dataset: MotionWindowDataset, split: str) -> str:
     """Why ``dataset`` (of ``split``) has no windows, and what to change, in one sentence.
 
-    Storyboard datasets take whole clips of exactly ``window_frames`` frames; motion-only ones
+    Storyboard datasets take whole clips of exactly ``clip_frames`` frames; motion-only ones
     take windows of ``window_frames`` out of longer clips. The common cause is a motion folder
     ingested with another ``--clip-frames`` than the config's window (the paper config's
     N = 120 on clips made for the tiny config).
     """
-    cfg, n = dataset.cfg, dataset.cfg.window_frames
+    cfg, n = dataset.cfg, dataset.window_frames
     if dataset.storyboards is not None:
         lengths = sorted({sb.num_frames for sb in dataset.storyboards.values()})
         if not lengths:
@@ -254,9 +254,9 @@ def why_no_items(dataset: MotionWindowDataset, split: str) -> str:
                     f"(s2c info {cfg.storyboard_dir})")
         if n not in lengths:
             return (f"its storyboards are of {'/'.join(map(str, lengths))}-frame clips, and this stage "
-                    f"trains on whole clips of exactly data.window_frames = {n} frames; ingest again "
+                    f"trains on whole clips of exactly data.clip_frames = {n} frames; ingest again "
                     f"with --clip-frames {n} and re-run s2c storyboard, or set "
-                    f"--set data.window_frames={lengths[-1]}")
+                    f"--set data.clip_frames={lengths[-1]}")
         return (f"none of the {split} storyboards of {n}-frame clips has its clip in "
                 f"{cfg.motion_dir}; pass the motion folder the storyboards were made from")
     lengths = sorted({c.num_frames for c in dataset.clips})

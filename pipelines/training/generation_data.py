@@ -16,12 +16,7 @@ from torch.utils.data import DataLoader
 
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.models.align import StoryboardAligner
-from sketch2colab.models.decoder_api import FrozenDecoder
-
-try:
-    from sketch2colab.models.decoder_api import FrozenAligner, fingerprint
-except ImportError:  # issue 16's frozen aligner is not on main yet; removed when it lands
-    from sketch2colab.pipelines.training._interim_frozen import FrozenAligner, fingerprint
+from sketch2colab.models.decoder_api import FrozenAligner, FrozenDecoder, fingerprint
 from sketch2colab.pipelines.training.data import DataConfig, MotionWindowDataset, collate_batch, read_split
 from sketch2colab.pipelines.training.harness import TrainConfig, make_loader
 
@@ -70,7 +65,7 @@ class FrozenInputs:
             raise ConfigError(f"data.trajectory_points / silhouette_size = {data.trajectory_points} / "
                               f"{data.silhouette_size}, but the align run {self.align_path} was trained with "
                               f"{a.trajectory_points} / {a.silhouette_size}")
-        self.decoder.config.num_latent(data.window_frames)
+        self.decoder.config.num_latent(data.clip_frames)
 
     def describe(self) -> dict[str, str]:
         """Paths and fingerprints of both runs, for ``config.json``."""
@@ -80,7 +75,7 @@ class FrozenInputs:
 
 def storyboard_loader(data: DataConfig, frozen: FrozenInputs, train: TrainConfig, split: str,
                       rank: int = 0, world: int = 1) -> DataLoader:
-    """Whole clips of ``split`` (exactly ``data.window_frames`` frames) with their storyboards."""
+    """Whole clips of ``split`` (exactly ``data.clip_frames`` frames) with their storyboards."""
     clips, boards = read_split(data, split, True)
     c = frozen.decoder.config
     ds = MotionWindowDataset(clips, frozen.decoder.stats, data, c.max_humans, c.max_objects, storyboards=boards)

@@ -185,7 +185,7 @@ class CTMCStage:
             parts["final"].append(final.argmax(-1).cpu())
         if not parts["acc"]:
             return {}
-        return _val_figures(parts, ctmc.num_states, self.data.window_frames // parts["final"][0].shape[1])
+        return _val_figures(parts, ctmc.num_states, self.data.clip_frames // parts["final"][0].shape[1])
 
     @staticmethod
     def describe(metrics: dict[str, float]) -> str:

@@ -121,7 +121,7 @@ class StudentStage:
         self.frozen.to(device)
         self.teacher.to(device)
         z0 = self.frozen.decoder.encode(batch["features"], batch["entity_mask"])
-        return z0, build_conditions(batch, self.frozen.aligner, self.data.window_frames)
+        return z0, build_conditions(batch, self.frozen.aligner, self.data.clip_frames)
 
     def train_step(self, model: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
         z0, cond = self._inputs(batch, batch["features"].device)

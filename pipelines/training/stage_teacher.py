@@ -1,6 +1,6 @@
 """``s2c train teacher``: the storyboard-conditioned VP diffusion teacher (Supp. S2.2, S4.2).
 
-Reads motion + storyboard shards (whole clips of ``data.window_frames`` = N = 120 frames), the
+Reads motion + storyboard shards (whole clips of ``data.clip_frames`` = N = 120 frames), the
 frozen VQ-VAE (z_0 = standardised encoding of each clip) and the frozen alignment encoders
 (the lift-then-fuse conditions of S2.4), both named in the config by run folder; trains
 ε-prediction with CFG dropout (:class:`~sketch2colab.models.teacher.DiffusionTeacher`).
@@ -74,7 +74,7 @@ class TeacherStage:
     def _inputs(self, batch: dict, device: torch.device):
         self.frozen.to(device)
         z0 = self.frozen.decoder.encode(batch["features"], batch["entity_mask"])
-        cond = build_conditions(batch, self.frozen.aligner, self.data.window_frames, self.config.oracle_conditions)
+        cond = build_conditions(batch, self.frozen.aligner, self.data.clip_frames, self.config.oracle_conditions)
         return z0, cond
 
     def train_step(self, model: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:

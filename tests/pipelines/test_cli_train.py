@@ -83,16 +83,20 @@ def test_elapsed_s_adds_up_over_resumed_invocations(training_chain, one_step_run
     assert saved < times[2] < saved + 1.0  # the second invocation continues the checkpoint's count
 
 
-@pytest.mark.parametrize("stage, message", [
-    ("vqvae", "its {clips} clips are 32 frames long, shorter than one window of data.window_frames = 64 frames; "
-              "ingest again with --clip-frames 64 (or more), or set --set data.window_frames=32"),
-    ("align", "its storyboards are of 32-frame clips, and this stage trains on whole clips of exactly "
-              "data.window_frames = 64 frames; ingest again with --clip-frames 64 and re-run s2c storyboard, "
-              "or set --set data.window_frames=32"),
+@pytest.mark.parametrize("stage, frames, message", [
+    ("vqvae", ("clip_frames", "window_frames"),
+     "its {clips} clips are 120 frames long, shorter than one window of data.window_frames = 160 frames; "
+     "ingest again with --clip-frames 160 (or more), or set --set data.window_frames=120"),
+    ("align", ("clip_frames",),
+     "its storyboards are of 120-frame clips, and this stage trains on whole clips of exactly "
+     "data.clip_frames = 160 frames; ingest again with --clip-frames 160 and re-run s2c storyboard, "
+     "or set --set data.clip_frames=120"),
 ])
-def test_an_empty_training_split_says_why_and_what_to_change(training_chain, tmp_path, capsys, stage, message):
+def test_an_empty_training_split_says_why_and_what_to_change(training_chain, tmp_path, capsys, stage, frames,
+                                                            message):
     sets = [f"data.motion_dir={training_chain['motion']}", f"data.storyboard_dir={training_chain['storyboard']}",
-            "data.window_frames=64", f"{stage}.train.out_dir={tmp_path / stage}", "align.vqvae_checkpoint="]
+            *(f"data.{key}=160" for key in frames), f"{stage}.train.out_dir={tmp_path / stage}",
+            "align.vqvae_checkpoint="]
     assert main(_argv(stage, sets)) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: stage {stage}: the training split has no items: ") and err.count("\n") == 1
@@ -101,14 +105,15 @@ def test_an_empty_training_split_says_why_and_what_to_change(training_chain, tmp
     assert message.format(clips=len(list(load_motion_folder(training_chain["motion"], "train")))) in err
 
 
-def test_paper_config_on_small_clips_explains_the_window(training_chain, tmp_path, capsys, monkeypatch):
+def test_paper_config_on_short_clips_explains_the_window(training_chain, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(harness, "usable_cpus", lambda: 2)
-    sets = [f"data.motion_dir={training_chain['motion']}", f"vqvae.train.out_dir={tmp_path / 'paper'}"]
+    sets = [f"data.motion_dir={training_chain['motion']}", f"vqvae.train.out_dir={tmp_path / 'paper'}",
+            "data.clip_frames=240", "data.window_frames=240"]
     assert main(_argv("vqvae", sets, config="paper")) == 2
     captured = capsys.readouterr()
     assert ("train.num_workers = 4: starting 1 DataLoader worker, as this process may use 2 CPUs "
             "(one is the training process's)") in captured.out
-    assert "shorter than one window of data.window_frames = 120 frames; ingest again with --clip-frames 120" in captured.err
+    assert "shorter than one window of data.window_frames = 240 frames; ingest again with --clip-frames 240" in captured.err
 
 
 def test_loader_workers_leave_one_cpu_to_training(monkeypatch):
