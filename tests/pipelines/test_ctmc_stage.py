@@ -125,7 +125,7 @@ def test_frozen_ctmc_gives_the_sampler_its_step(frozen_runs, ctmc_run, training_
     z0 = stage.frozen.decoder.encode(batch["features"], mask)
     t = torch.rand(z.shape[0])
     pi_t = frozen.occupancy_at(stage.frozen.decoder.decode, z0, z, t, mask, window)
-    assert pi_t.shape == pi.shape and frames_from_latent(pi_t, 32).shape == (z.shape[0], 32, 3)
+    assert pi_t.shape == pi.shape and frames_from_latent(pi_t, 120).shape == (z.shape[0], 120, 3)
     trainable, _ = load_ctmc(ctmc_run["out"])
     assert all(p.requires_grad for p in trainable.parameters())
 

@@ -85,8 +85,10 @@ def test_data_config_folder_forms_and_their_errors():
         DataConfig(motion_dir="a", motion_dirs=["b"])
     with pytest.raises(ConfigError, match="one folder per data.motion_dirs entry"):
         DataConfig(motion_dirs=["a", "b"], storyboard_dirs=["c"])
+    with pytest.raises(ConfigError, match="data.motion_dirs: expected a list of strings"):
+        load_experiment(CONFIG, ["data.motion_dirs=a"])  # the config's type check, before DataConfig
     with pytest.raises(ConfigError, match="list of folder names"):
-        load_experiment(CONFIG, ["data.motion_dirs=a"])
+        DataConfig(motion_dirs="a")
     with pytest.raises(ConfigError, match="window_frames .* must be <= data.clip_frames"):
         DataConfig(window_frames=240)
 
