@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from factories import write_core4d_root
+from factories import write_core4d_root, write_interhuman_root
 from sketch2colab.datasets import MotionClip, load_motion_folder
 from sketch2colab.datasets.core4d import ACTION_CLASSES
 from sketch2colab.datasets.motion import SPLITS
@@ -162,9 +162,12 @@ def test_on_error_skip_records_and_fail_exits_2(tmp_path, capsys):
     _one_line_error(capsys, [*common, "--on-error", "fail", "--out", str(tmp_path / "fail")],
                     str(bad), "cannot read the pose file")
     assert main([*common, "--on-error", "skip", "--out", str(tmp_path / "skip")]) == 0
-    assert "skipped 1 input;" in capsys.readouterr().out  # one input, singular
+    out = capsys.readouterr().out
+    assert f"skipped 1 input; each listed in {tmp_path / 'skip' / 'meta/skipped.json'}:" in out
+    assert "       1  invalid: a file is unreadable or breaks the format" in out
     skipped = json.loads((tmp_path / "skip" / "meta/skipped.json").read_text())
     assert [s["source_id"] for s in skipped] == ["20231002/005"]
+    assert skipped[0]["kind"] == "invalid"
     assert str(bad) in skipped[0]["reason"] and "cannot read" in skipped[0]["reason"]
     ids = {c.source_id for c in load_motion_folder(tmp_path / "skip")}
     assert ids == {"20231002/004", "20231003_1/tst"}
@@ -189,3 +192,36 @@ def test_info_clips_lists_every_clip_id_of_a_split(pipeline, capsys):
     assert main(["info", str(folder), "--clips", "--split", "training"]) == 2
     err = capsys.readouterr().err
     assert err == f"error: --split training: {folder} has no such split (its splits: test, train, val)\n"
+
+
+def _skip_lines(out: str) -> dict[str, int]:
+    """The per-kind skip counts printed at the end of `s2c ingest`."""
+    return {kind: int(n) for n, kind in re.findall(r"^ +(\d+)  (\w+): ", out, re.M)}
+
+
+
+
+
+
+def test_short_sequences_are_skipped_never_padded(tmp_path, capsys):
+    """Our rule (InterGen instead drops < 15 frames and zero-pads): a sequence shorter than
+    one clip is skipped as too_short with its length; --clip-frames moves the bar."""
+    raw = tmp_path / "interhuman"
+    splits = {"train": ["1", "2", "3"]}
+    write_interhuman_root(raw, ids=("1",), num_frames=14, splits=splits)
+    write_interhuman_root(raw, ids=("2",), num_frames=15, splits=splits, seed=1)
+    write_interhuman_root(raw, ids=("3",), num_frames=40, splits=splits, seed=2)
+    common = ["ingest", "--source", "interhuman", "--root", str(raw), "--stride", "40"]
+    assert main([*common, "--out", str(tmp_path / "m15"), "--clip-frames", "15"]) == 0
+    out = capsys.readouterr().out
+    assert _skip_lines(out) == {"too_short": 1} and "from 2 sequences" in out
+    assert "too_short: shorter than one clip (--clip-frames); clips are never padded" in out
+    skipped = json.loads((tmp_path / "m15/meta/skipped.json").read_text())
+    assert [(s["source_id"], s["reason"]) for s in skipped] == [
+        ("1", "14 frames, shorter than one window of 15")]
+    assert {c.source_id: c.num_frames for c in load_motion_folder(tmp_path / "m15")} == {
+        "2": 15, "3": 15}
+    assert main([*common, "--out", str(tmp_path / "m40"), "--clip-frames", "40",
+                 "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert _skip_lines(out) == {"too_short": 2} and "would write 1 clip" in out

@@ -4,6 +4,7 @@ object table, resume with identical bytes."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -15,12 +16,26 @@ from sketch2colab.datasets.errors import ConfigError, FormatVersionError, InputF
 from sketch2colab.datasets.motion_shards import load_motion_objects
 from sketch2colab.datasets.shard_folder import SKIPPED_PATH, STATS_PATH, read_info
 from sketch2colab.datasets.skeleton import PELVIS
-from sketch2colab.datasets.sources import SkipRecord
+from sketch2colab.datasets.sources import SKIP_KINDS, RepairRecord, SkipRecord
 from sketch2colab.datasets.stats import MIN_STD, load_motion_stats
 from sketch2colab.pipelines import ingest
 
 CONFIG = ingest.IngestConfig(clip_frames=16, stride=8, sequences_per_shard=2, row_group_size=4,
                              sdf_resolution=6)
+
+
+class _RepairingSource(FakeSequenceSource):
+    """A fake source whose seq001 and seq003 come back repaired, with notes to describe."""
+
+    def load_sequence_with_repairs(self, source_id):
+        clip = self.load_sequence(source_id)
+        if source_id in ("seq001", "seq003"):
+            return clip, [RepairRecord(source_id, "object_rotation_reorthonormalised",
+                                       f"{source_id}: 2 frames", frames=2)]
+        return clip, []
+
+    def describe(self):
+        return {"splits": {"train": "listed in train.txt"}, "derived_splits": []}
 
 
 def _source(**kw) -> FakeSequenceSource:
@@ -29,8 +44,9 @@ def _source(**kw) -> FakeSequenceSource:
     short = make_clip(10, clip_id="seq_short").replace(dataset="fake")
     alien = make_clip(20, clip_id="seq_alien").replace(dataset="fake", object_names=("vase007",))
     sequences = {**base._sequences, "seq_short": short, "seq_alien": alien}
-    return FakeSequenceSource(sequences, base._objects, dataset="fake", bad_ids=("seq_bad",),
-                              scan_skips=[SkipRecord("9999", "/raw/9999", "in ignore list")])
+    return _RepairingSource(sequences, base._objects, dataset="fake", bad_ids=("seq_bad",),
+                            scan_skips=[SkipRecord("9999", "/raw/9999", "in ignore list",
+                                                   "ignored")])
 
 
 @pytest.fixture(scope="module")
@@ -89,6 +105,68 @@ def test_skipped_json_lists_every_skip_with_reason(ingested):
     assert by_id["seq_short"] == "10 frames, shorter than one window of 16"
     assert "vase007" in by_id["seq_alien"]
     assert result.num_skipped == 4
+    kinds = {s["source_id"]: s["kind"] for s in skipped}
+    assert kinds == {"9999": "ignored", "seq_bad": "invalid", "seq_short": "too_short",
+                     "seq_alien": "mesh"}
+    extra = read_info(out, "motion").extra
+    assert extra["skipped_by_kind"] == {"ignored": 1, "invalid": 1, "mesh": 1, "too_short": 1}
+    assert set(extra["skipped_by_kind"]) <= set(SKIP_KINDS)
+    assert (extra["num_sequences"], extra["num_ingested"]) == (8, 5)
+
+
+def test_repairs_and_source_notes_are_recorded(ingested):
+    _, out, result = ingested
+    repairs = json.loads((out / ingest.REPAIRS_PATH).read_text())
+    assert repairs == [{"source_id": "seq001", "kind": "object_rotation_reorthonormalised",
+                        "detail": "seq001: 2 frames", "frames": 2},
+                       {"source_id": "seq003", "kind": "object_rotation_reorthonormalised",
+                        "detail": "seq003: 2 frames", "frames": 2}]
+    extra = read_info(out, "motion").extra
+    assert extra["repairs_by_kind"] == {"object_rotation_reorthonormalised":
+                                        {"sequences": 2, "frames": 4}}
+    assert extra["source"] == {"splits": {"train": "listed in train.txt"}, "derived_splits": []}
+    assert [r.source_id for r in result.repairs] == ["seq001", "seq003"]
+
+
+def test_dry_run_reports_the_same_and_writes_nothing(tmp_path, ingested):
+    _, _, real = ingested
+    out = tmp_path / "never"
+    dry = ingest.run(_source(), out, CONFIG, dry_run=True)
+    assert not out.exists() and dry.dry_run
+    assert dry.rows_per_split == real.rows_per_split
+    assert (dry.num_skipped, dry.num_sequences, dry.num_ingested) == (
+        real.num_skipped, real.num_sequences, real.num_ingested)
+    assert dry.skipped == real.skipped and dry.repairs == real.repairs
+    assert dry.source_notes == real.source_notes
+
+
+def test_dry_run_checks_the_out_folder_without_writing(tmp_path, ingested):
+    source, out, _ = ingested
+    before = _files(out)
+    assert ingest.run(source, out, CONFIG, dry_run=True).already_complete
+    other = ingest.IngestConfig(clip_frames=12, stride=8, sdf_resolution=6)
+    with pytest.raises(ConfigError, match="another config or input"):
+        ingest.run(source, out, other, dry_run=True)
+    assert _files(out) == before
+
+
+def test_folder_written_before_the_skip_and_repair_fields_still_reads(tmp_path, ingested):
+    source, reference, _ = ingested
+    out = tmp_path / "old"
+    shutil.copytree(reference, out)
+    info = json.loads((out / "meta/info.json").read_text())
+    for key in ("skipped_by_kind", "repairs_by_kind", "source", "num_ingested"):
+        del info["extra"][key]
+    (out / "meta/info.json").write_text(json.dumps(info))
+    (out / ingest.REPAIRS_PATH).unlink()
+    skipped = json.loads((out / SKIPPED_PATH).read_text())
+    (out / SKIPPED_PATH).write_text(json.dumps([{k: v for k, v in s.items() if k != "kind"}
+                                                for s in skipped]))
+    assert len(list(load_motion_folder(out))) == len(list(load_motion_folder(reference)))
+    again = ingest.run(source, out, CONFIG)
+    assert again.already_complete and again.repairs == [] and again.num_skipped == 4
+    assert again.num_ingested is None
+    assert {s.kind for s in again.skipped} == {"invalid"}  # the default of old records
 
 
 def test_stats_match_numpy_over_train_clips(ingested):
