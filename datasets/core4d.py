@@ -16,8 +16,11 @@ Each person dict holds ``betas`` (N, 10), ``global_orient`` (N, 3) and ``body_po
 optionally ``expression`` and ``vertices`` (never read). Required keys are checked for
 presence, shape, frame count and finiteness.
 
-Rules (a sequence that breaks one is rejected with its reason, never dropped silently):
+Rules (a sequence that breaks one is skipped with its reason and kind, never dropped
+silently; see ``sources.SKIP_KINDS``):
 
+* ``--root`` may also be the release folder or the motion folder, and the V2 folder name
+  ``CORE4D_Real_human_object_motions_v2`` is read too (``core4d_release.py``);
 * positions are the dataset's own ``joints[:, :22]``; global rotations come from the local
   axis-angle chain ``global_orient, body_pose`` through
   :func:`~sketch2colab.datasets.rotations.forward_kinematics` (6D convention of
@@ -25,14 +28,25 @@ Rules (a sequence that breaks one is rejected with its reason, never dropped sil
 * the object's mesh is ``object_models/<obj_name[:-3]>/<obj_name>_m.obj`` matched
   case-insensitively (``Box021`` and ``box021`` both occur); ``obj_model_path`` is not
   used. Objects are named by their lower-cased ``obj_name``;
-* the action class is the label's part before the first ``_`` and must be one of
-  ``ACTION_CLASSES``; ``text`` holds the full label (CORE4D has no free-text captions);
+* object rotation blocks are used as they are when orthonormal to round-off
+  (max |σ_i - 1| <= ``ROTATION_ROUNDOFF`` = 1e-5 over the singular values σ_i of R), and
+  replaced by their nearest rotation U Vᵀ (polar decomposition, R = U diag(σ) Vᵀ) when
+  they drift further, up to ``ROTATION_DRIFT_TOL`` = 0.2: CORE4D's time alignment
+  interpolates whole 4x4 matrices linearly and the poses are then smoothed, and a linear
+  blend of two rotations θ apart has singular values (1, cos θ/2, cos θ/2), so 0.2
+  admits blends of rotations up to 73° apart. Repaired frames are counted (a
+  ``RepairRecord``, in ``meta/info.json``). A block with det <= 0 (a reflection) or a
+  singular value further from 1 (a scale) is not a rotation: the sequence is skipped.
+  The bottom row of the 4x4 is not read (CORE4D's own tools ignore it too);
+* the action class comes from the label by ``core4d_release.action_class`` (unknown
+  first tokens -> "other", as CORE4D's evaluation code); ``text`` holds the raw label
+  (CORE4D has no free-text captions); no sequence is skipped for its label;
 * both people and the object have the same number of frames.
 
-Scan-time rejections (missing files, bad metadata, unknown or unreadable mesh, no label,
-not in an official list) are in :meth:`Core4DSource.scan_skips` (official-list entries
-with no folder on disk are not inputs and are not reported); content errors found
-while loading (bad keys, shapes, NaN, frame counts, corrupt files) raise
+Scan-time rejections (missing files, bad metadata, unknown or unreadable mesh, not in an
+official list) are in :meth:`Core4DSource.scan_skips` (official-list entries with no
+folder on disk are not inputs and are not reported); content errors found while loading
+(bad keys, shapes, NaN, frame counts, corrupt files, non-rotations) raise
 ``InputFormatError`` from :meth:`Core4DSource.load_sequence`, for ingest to record.
 The loader does not move the floor: CORE4D is already Y up, and flooring is ingest's job.
 """
@@ -47,24 +61,29 @@ import numpy as np
 import trimesh
 
 from sketch2colab.datasets.anchors import matrix_to_pose7, mesh_anchors, transform_points
+from sketch2colab.datasets.core4d_release import (ACTION_CLASSES, ACTION_LABELS_FILE,
+                                                  MOTIONS_DIR, OTHER_ACTION, action_class,
+                                                  describe_labels, resolve_core4d_root)
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.motion import MotionClip, ObjectAsset
 from sketch2colab.datasets.rotations import A2R, R2six, forward_kinematics
 from sketch2colab.datasets.skeleton import NUM_JOINTS, REST_OFFSETS
-from sketch2colab.datasets.sources import SkipRecord
+from sketch2colab.datasets.sources import RepairRecord, SequenceError, SkipRecord
 from sketch2colab.datasets.splits import paper_split, read_core4d_official_splits
 
+# Re-exported release facts (defined in core4d_release.py; other modules import them here).
+__all__ = ["ACTION_CLASSES", "ACTION_LABELS_FILE", "MOTIONS_DIR", "Core4DSource", "action_class",
+           "load_object_transforms", "load_person_motion", "nearest_rotations"]
+
 FPS = 15.0
-MOTIONS_DIR = "human_object_motions"
 OBJECT_MODELS_DIR = "object_models"
-ACTION_LABELS_FILE = "action_labels.json"
 PERSON_FILES: tuple[str, str] = ("person1_poses.npz", "person2_poses.npz")
 OBJECT_POSES_FILE = "smooth_objposes.npy"
 LEGACY_OBJECT_POSES_PREFIX = "object_poses_"  # + <obj_name> + ".npy"
 OBJECT_METADATA_FILE = "object_metadata.json"
 MESH_SUFFIX = "_m.obj"
-ACTION_CLASSES: tuple[str, ...] = (
-    "move1", "move2", "raise", "rot", "pass1", "pass2", "join", "leave", "other")
+ROTATION_ROUNDOFF = 1e-5   # max |σ - 1| used as is
+ROTATION_DRIFT_TOL = 0.2   # max |σ - 1| repaired by polar decomposition (module docstring)
 SPLIT_MODES: tuple[str, ...] = ("paper", "official")
 
 # Required person keys -> trailing shape after the frame axis (None: any size >= 1;
@@ -141,12 +160,35 @@ def load_person_motion(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return fields["joints"][:, :NUM_JOINTS], R2six(global_r)  # (N, 22, 3), (N, 22, 6)
 
 
-def load_object_transforms(path: str | Path) -> np.ndarray:
-    """World-from-object transforms (N, 4, 4) float64 from ``smooth_objposes.npy``.
+def nearest_rotations(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest rotations of 3x3 blocks (polar decomposition) and how far off they were.
+
+    Notation: R = U diag(σ) Vᵀ (SVD) -> nearest orthonormal matrix U Vᵀ.
+
+    Args:
+        blocks: (..., 3, 3) matrices.
+
+    Returns:
+        rotations (..., 3, 3) = U Vᵀ, drift (...,) = max_i |σ_i - 1|, and det (...,) of
+        the input blocks (<= 0: a reflection or degenerate, not a rotation).
+    """
+    u, sigma, vt = np.linalg.svd(blocks)
+    return u @ vt, np.abs(sigma - 1.0).max(axis=-1), np.linalg.det(blocks)
+
+
+def load_object_transforms(path: str | Path) -> tuple[np.ndarray, int, float]:
+    """World-from-object transforms from ``smooth_objposes.npy``, drifted rotations repaired.
+
+    Rotation blocks within ``ROTATION_ROUNDOFF`` of orthonormal are kept; those within
+    ``ROTATION_DRIFT_TOL`` are replaced by their nearest rotation (module docstring).
+
+    Returns:
+        transforms (N, 4, 4) float64, the number of repaired frames, and the largest
+        drift max |σ - 1| over all frames.
 
     Raises:
         InputFormatError: unreadable file, wrong shape or dtype, NaN/inf, or a rotation
-            block that is not a proper rotation (|RᵀR - I| > 1e-3 or det <= 0).
+            block that is not a rotation (det <= 0, or drift > ROTATION_DRIFT_TOL).
     """
     path = Path(path)
     try:
@@ -161,13 +203,17 @@ def load_object_transforms(path: str | Path) -> np.ndarray:
         raise InputFormatError(f"{path}: object poses must be finite floats, got "
                                f"{transforms.dtype} with NaN/inf or non-float values")
     transforms = transforms.astype(np.float64)
-    rot = transforms[:, :3, :3]
-    orthogonal = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2)) <= 1e-3
-    if not np.all(orthogonal & (np.linalg.det(rot) > 0)):
-        bad = int(np.flatnonzero(~(orthogonal & (np.linalg.det(rot) > 0)))[0])
-        raise InputFormatError(f"{path}: frame {bad} is not a rigid transform (rotation block "
-                               "not orthonormal with det +1)")
-    return transforms
+    nearest, drift, det = nearest_rotations(transforms[:, :3, :3])
+    bad = np.flatnonzero((det <= 0) | (drift > ROTATION_DRIFT_TOL))
+    if len(bad):
+        frame = int(bad[0])
+        why = (f"det {det[frame]:.3g} <= 0 (a reflection)" if det[frame] <= 0 else
+               f"singular values off 1 by {drift[frame]:.3g} > {ROTATION_DRIFT_TOL} (a scale)")
+        raise InputFormatError(f"{path}: frame {frame} is not a rigid transform: rotation "
+                               f"block {why}; {len(bad)} such frames, re-export the poses")
+    repair = drift > ROTATION_ROUNDOFF
+    transforms[repair, :3, :3] = nearest[repair]
+    return transforms, int(repair.sum()), float(drift.max())
 
 
 def load_object_asset(path: str | Path, name: str) -> ObjectAsset:
@@ -213,19 +259,20 @@ class _SequenceFiles:
     folder: Path
     object_poses: Path
     object_name: str  # lower-cased
-    label: str
+    label: str | None  # None: no entry in action_labels.json
 
 
 class Core4DSource:
     """A scanned CORE4D-Real root (implements ``sources.SequenceSource``).
 
     Args:
-        root: the dataset root (holding ``human_object_motions/``).
+        root: the ``CORE4D_Real`` folder, the release folder holding it, or its motion
+            folder (``core4d_release.resolve_core4d_root``).
         split_mode: ``"paper"`` (80/5/15 from ``split_seed``, over every sequence folder
             found, so fixing one broken sequence does not reshuffle the others) or
             ``"official"`` (CORE4D's lists; see ``splits.py``).
         split_seed: seed of the paper split.
-        official_lists_dir: folder of the official lists (default: ``root``).
+        official_lists_dir: folder of the official lists (default: the resolved root).
 
     Raises:
         ConfigError: unknown split mode.
@@ -239,15 +286,13 @@ class Core4DSource:
                  official_lists_dir: str | Path | None = None) -> None:
         if split_mode not in SPLIT_MODES:
             raise ConfigError(f"split_mode must be one of {SPLIT_MODES}, got {split_mode!r}")
-        self.root = Path(root)
-        motions = self.root / MOTIONS_DIR
-        if not motions.is_dir():
-            raise InputFormatError(f"{motions}: folder not found; --root must be a CORE4D-Real "
-                                   f"root holding {MOTIONS_DIR}/<date>/<seq>/")
+        self._layout = resolve_core4d_root(root)
+        self.root = self._layout.root
         self._skips: list[SkipRecord] = []
-        folders = self._sequence_folders(motions)
+        folders = self._sequence_folders(self._layout.motions)
         if not folders:
-            raise InputFormatError(f"{motions}: no <date>/<seq> sequence folders found")
+            raise InputFormatError(f"{self._layout.motions}: no <date>/<seq> sequence folders "
+                                   "found")
         if split_mode == "paper":
             self._splits = paper_split(folders, split_seed)
         else:
@@ -255,13 +300,13 @@ class Core4DSource:
         self._labels = self._read_labels()
         self._meshes = _mesh_index(self.root / OBJECT_MODELS_DIR)
         self._assets: dict[str, ObjectAsset] = {}
-        self._asset_errors: dict[str, InputFormatError] = {}
+        self._asset_errors: dict[str, SequenceError] = {}
         self._files: dict[str, _SequenceFiles] = {}
         for sid, folder in folders.items():
             try:
                 self._files[sid] = self._scan_sequence(sid, folder)
-            except InputFormatError as err:
-                self._skips.append(SkipRecord(sid, str(folder), str(err)))
+            except SequenceError as err:
+                self._skips.append(SkipRecord(sid, str(folder), str(err), err.kind))
 
     def _sequence_folders(self, motions: Path) -> dict[str, Path]:
         folders: dict[str, Path] = {}
@@ -269,7 +314,8 @@ class Core4DSource:
             seqs = sorted(p for p in date.iterdir() if p.is_dir())
             if not seqs:
                 self._skips.append(SkipRecord(date.name, str(date),
-                                              "date folder holds no sequence folders"))
+                                              "date folder holds no sequence folders",
+                                              "empty_folder"))
             folders.update({f"{date.name}/{seq.name}": seq for seq in seqs})
         return folders
 
@@ -285,28 +331,24 @@ class Core4DSource:
         return labels
 
     def _scan_sequence(self, sid: str, folder: Path) -> _SequenceFiles:
-        """Check one folder's files and metadata; raises InputFormatError with the reason."""
+        """Check one folder's files and metadata; raises SequenceError with the reason."""
         for name in PERSON_FILES + (OBJECT_METADATA_FILE,):
             if not (folder / name).is_file():
-                raise InputFormatError(f"{folder / name}: missing")
-        meta = _read_json(folder / OBJECT_METADATA_FILE)
+                raise SequenceError(f"{folder / name}: missing", "missing_file")
+        try:
+            meta = _read_json(folder / OBJECT_METADATA_FILE)
+        except InputFormatError as err:
+            raise SequenceError(str(err), "bad_metadata") from None
         obj_name = meta.get("obj_name") if isinstance(meta, dict) else None
         if not isinstance(obj_name, str) or len(obj_name) < 4:
-            raise InputFormatError(f"{folder / OBJECT_METADATA_FILE}: needs a string 'obj_name' "
-                                   f"like 'box021', got {obj_name!r}")
+            raise SequenceError(f"{folder / OBJECT_METADATA_FILE}: needs a string 'obj_name' "
+                                f"like 'box021', got {obj_name!r}", "bad_metadata")
         poses = self._object_poses_path(folder, obj_name)
-        label = self._labels.get(sid)
-        if label is None:
-            raise InputFormatError(f"{self.root / ACTION_LABELS_FILE}: no label for {sid!r}")
-        if label.split("_", 1)[0] not in ACTION_CLASSES:
-            raise InputFormatError(f"{self.root / ACTION_LABELS_FILE}: label {label!r} of "
-                                   f"{sid!r} has unknown class (expected one of "
-                                   f"{ACTION_CLASSES})")
         if sid not in self._splits:
-            raise InputFormatError(f"{sid!r} is in none of the official split lists (the "
-                                   "official release has no val split)")
+            raise SequenceError(f"{sid!r} is in none of the official split lists (the "
+                                "official release has no val split)", "unlisted")
         self._asset(obj_name)
-        return _SequenceFiles(folder, poses, obj_name.lower(), label)
+        return _SequenceFiles(folder, poses, obj_name.lower(), self._labels.get(sid))
 
     def _object_poses_path(self, folder: Path, obj_name: str) -> Path:
         if (folder / OBJECT_POSES_FILE).is_file():
@@ -314,8 +356,9 @@ class Core4DSource:
         legacy = (LEGACY_OBJECT_POSES_PREFIX + obj_name + ".npy").lower()
         matches = [p for p in sorted(folder.iterdir()) if p.name.lower() == legacy]
         if len(matches) != 1:
-            raise InputFormatError(f"{folder / OBJECT_POSES_FILE}: missing (nor one "
-                                   f"{LEGACY_OBJECT_POSES_PREFIX}{obj_name}.npy, any case)")
+            raise SequenceError(f"{folder / OBJECT_POSES_FILE}: missing (nor one "
+                                f"{LEGACY_OBJECT_POSES_PREFIX}{obj_name}.npy, any case)",
+                                "missing_file")
         return matches[0]
 
     def _asset(self, obj_name: str) -> ObjectAsset:
@@ -334,8 +377,8 @@ class Core4DSource:
                         f"{found} for object {obj_name!r} (matched case-insensitively)")
                 self._assets[name] = load_object_asset(paths[0], name)
             except InputFormatError as err:
-                self._asset_errors[name] = err
-                raise
+                self._asset_errors[name] = SequenceError(str(err), "mesh")
+                raise self._asset_errors[name] from None
         return self._assets[name]
 
     def sequence_ids(self) -> list[str]:
@@ -350,8 +393,18 @@ class Core4DSource:
         """Meshes used by the loadable sequences, by lower-case name."""
         return dict(sorted(self._assets.items()))
 
+    def describe(self) -> dict:
+        """How the release was read (``meta/info.json``): folders and the action mapping."""
+        return {"motions_dir": self._layout.motions.name, "notes": list(self._layout.notes),
+                "actions": describe_labels({sid: f.label for sid, f in self._files.items()})}
+
     def load_sequence(self, source_id: str) -> MotionClip:
-        """Load one full sequence at 15 fps (see the module docstring for the rules).
+        """Load one full sequence at 15 fps (see the module docstring for the rules)."""
+        return self.load_sequence_with_repairs(source_id)[0]
+
+    def load_sequence_with_repairs(self, source_id: str
+                                   ) -> tuple[MotionClip, list[RepairRecord]]:
+        """Load one full sequence and say what was repaired (drifted object rotations).
 
         Raises:
             InputFormatError: the id was not found or was rejected by the scan, or a file's
@@ -359,23 +412,29 @@ class Core4DSource:
         """
         files = self._files.get(source_id)
         if files is None:
-            raise InputFormatError(f"{self.root / MOTIONS_DIR / source_id}: not a loadable "
+            raise InputFormatError(f"{self._layout.motions / source_id}: not a loadable "
                                    "sequence of this root (see scan_skips())")
         people = [load_person_motion(files.folder / name) for name in PERSON_FILES]
-        transforms = load_object_transforms(files.object_poses)
+        transforms, repaired, drift = load_object_transforms(files.object_poses)
         counts = [len(people[0][0]), len(people[1][0]), len(transforms)]
         if len(set(counts)) != 1:
-            raise InputFormatError(f"{files.folder}: frame counts differ (person1 {counts[0]}, "
-                                   f"person2 {counts[1]}, object {counts[2]}); re-export the "
-                                   "sequence")
+            raise SequenceError(f"{files.folder}: frame counts differ (person1 {counts[0]}, "
+                                f"person2 {counts[1]}, object {counts[2]}); re-export the "
+                                "sequence", "frame_mismatch")
         asset = self._assets[files.object_name]
         poses = matrix_to_pose7(transforms)[None]  # (1, N, 7)
-        return MotionClip(
+        clip = MotionClip(
             clip_id=source_id, source_id=source_id,
             positions=np.stack([p for p, _ in people]),        # (2, N, 22, 3)
             rotations_6d=np.stack([r for _, r in people]),     # (2, N, 22, 6)
             fps=FPS, object_poses=poses.astype(np.float32),
             object_anchors=transform_points(poses, asset.anchors[None]),  # (1, N, 10, 3)
             object_names=(asset.name,), split=self._splits[source_id],
-            action=files.label.split("_", 1)[0], text=files.label, dataset=self.dataset,
+            action=OTHER_ACTION if files.label is None else action_class(files.label),
+            text=files.label or "", dataset=self.dataset,
         )
+        repairs = [RepairRecord(source_id, "object_rotation_reorthonormalised",
+                                f"{files.object_poses}: {repaired} of {len(transforms)} "
+                                f"rotation blocks off orthonormal by up to {drift:.3g} "
+                                "(max |σ - 1|), replaced by the nearest rotation", repaired)]
+        return clip, repairs if repaired else []

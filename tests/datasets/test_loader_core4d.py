@@ -11,9 +11,11 @@ import trimesh
 from factories import core4d_person_poses, save_core4d_person, write_core4d_root
 
 from sketch2colab.datasets.anchors import transform_points
-from sketch2colab.datasets.core4d import Core4DSource, load_person_motion
+from sketch2colab.datasets.core4d import (Core4DSource, load_object_transforms,
+                                          load_person_motion, nearest_rotations)
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.rotations import Q2R, R2six
+from sketch2colab.datasets.sources import skip_kind
 from sketch2colab.datasets.splits import CORE4D_OFFICIAL_LISTS, paper_split
 
 SEQ = "20231002/004"
@@ -141,35 +143,26 @@ def _break_object_poses(root):
     (_motions(root) / SEQ / "smooth_objposes.npy").unlink()
 
 
-def _break_label(root):
-    (root / "action_labels.json").write_text(json.dumps({"20231002/005": "move1_x"}))
-
-
-def _break_label_class(root):
-    (root / "action_labels.json").write_text(json.dumps({SEQ: "dance_x", "20231002/005": "rot"}))
-
-
 def _break_mesh_file(root):
     (root / "object_models" / "box" / "box021_m.obj").write_text("f 1 2 3\n")
 
 
-@pytest.mark.parametrize("breaker, reason", [
-    (_break_missing_person, "person2_poses.npz: missing"),
-    (_break_metadata_json, "object_metadata.json: not valid JSON"),
-    (_break_metadata_key, "needs a string 'obj_name'"),
-    (_break_unknown_mesh, "unknown mesh for object 'chair007'"),
-    (_break_object_poses, "smooth_objposes.npy: missing"),
-    (_break_label, "no label for '20231002/004'"),
-    (_break_label_class, "unknown class"),
-    (_break_mesh_file, "box021_m.obj: mesh has no triangles"),
+@pytest.mark.parametrize("breaker, reason, kind", [
+    (_break_missing_person, "person2_poses.npz: missing", "missing_file"),
+    (_break_metadata_json, "object_metadata.json: not valid JSON", "bad_metadata"),
+    (_break_metadata_key, "needs a string 'obj_name'", "bad_metadata"),
+    (_break_unknown_mesh, "unknown mesh for object 'chair007'", "mesh"),
+    (_break_object_poses, "smooth_objposes.npy: missing", "missing_file"),
+    (_break_mesh_file, "box021_m.obj: mesh has no triangles", "mesh"),
 ])
-def test_scan_rejections_are_recorded(root, breaker, reason):
+def test_scan_rejections_are_recorded(root, breaker, reason, kind):
     write_core4d_root(root, sequence_ids=(SEQ, "20231002/005"))
     breaker(root)
     source = Core4DSource(root)
     skips = _skip_reasons(source)
     assert SEQ in skips and reason in skips[SEQ], skips
     assert "\n" not in skips[SEQ]
+    assert {s.kind for s in source.scan_skips() if s.source_id == SEQ} == {kind}
     assert {s.path for s in source.scan_skips() if s.source_id == SEQ} == {
         str(_motions(root) / SEQ)}
     assert SEQ not in source.sequence_ids()
@@ -248,8 +241,9 @@ def test_frame_count_mismatches(root):
     write_core4d_root(root, sequence_ids=(SEQ,))
     poses_path = _motions(root) / SEQ / "smooth_objposes.npy"
     np.save(poses_path, np.load(poses_path)[:-1])
-    with pytest.raises(InputFormatError, match="person1 6, person2 6, object 5"):
+    with pytest.raises(InputFormatError, match="person1 6, person2 6, object 5") as info:
         Core4DSource(root).load_sequence(SEQ)
+    assert skip_kind(info.value) == "frame_mismatch"
     np.save(poses_path, np.tile(np.eye(4), (6, 1, 1)))
     short = core4d_person_poses(np.zeros((4, 22, 3)), np.zeros((4, 3)))
     save_core4d_person(_person(root, h=2), short)
@@ -259,8 +253,10 @@ def test_frame_count_mismatches(root):
 
 @pytest.mark.parametrize("transforms, message", [
     (np.zeros((6, 3, 4)), r"shape \(N, 4, 4\)"),
-    (np.tile(np.eye(4), (6, 1, 1)) * [[[1], [1], [2], [1]]], "frame 0 is not a rigid"),
-    (np.tile(np.diag([1.0, 1.0, -1.0, 1.0]), (6, 1, 1)), "not a rigid"),  # reflection
+    (np.tile(np.eye(4), (6, 1, 1)) * [[[1], [1], [2], [1]]],
+     r"frame 0 is not a rigid transform: rotation block singular values off 1 by 1 > 0.2"),
+    (np.tile(np.diag([1.0, 1.0, -1.0, 1.0]), (6, 1, 1)), r"det -1 <= 0 \(a reflection\)"),
+    (np.tile(np.diag([1.0, 1.0, 0.0, 1.0]), (6, 1, 1)), r"det 0 <= 0"),  # degenerate
     (np.full((6, 4, 4), np.nan), "finite"),
 ])
 def test_bad_object_poses(root, transforms, message):
@@ -268,6 +264,64 @@ def test_bad_object_poses(root, transforms, message):
     np.save(_motions(root) / SEQ / "smooth_objposes.npy", transforms)
     with pytest.raises(InputFormatError, match=message):
         Core4DSource(root).load_sequence(SEQ)
+
+
+def _yaw(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def test_drifted_object_rotations_are_repaired_and_counted(root):
+    """A linear blend of rotations 60 deg apart (singular values 1, cos 30, cos 30) is
+    repaired to its polar factor, the yaw halfway; round-off-level frames are kept."""
+    truth = write_core4d_root(root, sequence_ids=(SEQ,))
+    path = _motions(root) / SEQ / "smooth_objposes.npy"
+    transforms = truth[SEQ]["object_transforms"].copy()
+    transforms[:, :3, :3] = _yaw(0.3)
+    transforms[2, :3, :3] = 0.5 * (_yaw(0.3 - np.pi / 6) + _yaw(0.3 + np.pi / 6))  # lerp
+    transforms[4, :3, :3] = _yaw(0.3) * (1.0 + 1e-7)                             # round-off
+    np.save(path, transforms)
+    loaded, repaired, drift = load_object_transforms(path)
+    assert repaired == 1 and drift == pytest.approx(1.0 - np.cos(np.pi / 6))
+    np.testing.assert_allclose(loaded[2, :3, :3], _yaw(0.3), atol=1e-12)
+    np.testing.assert_array_equal(loaded[4], transforms[4])     # kept as it is
+    np.testing.assert_array_equal(loaded[:, :3, 3], transforms[:, :3, 3])
+    clip, repairs = Core4DSource(root).load_sequence_with_repairs(SEQ)
+    assert [(r.source_id, r.kind, r.frames) for r in repairs] == [
+        (SEQ, "object_rotation_reorthonormalised", 1)]
+    assert "smooth_objposes.npy: 1 of 6 rotation blocks" in repairs[0].detail
+    np.testing.assert_allclose(Q2R(clip.object_poses[0, 2, 3:]), _yaw(0.3), atol=1e-6)
+
+
+@pytest.mark.parametrize("scale, repaired", [(0.81, True), (1.19, True), (0.79, False),
+                                             (1.21, False)])
+def test_rotation_drift_tolerance_boundary(root, scale, repaired):
+    write_core4d_root(root, sequence_ids=(SEQ,))
+    path = _motions(root) / SEQ / "smooth_objposes.npy"
+    transforms = np.tile(np.eye(4), (6, 1, 1))
+    transforms[3, :3, :3] = _yaw(1.0) @ np.diag([1.0, scale, 1.0])  # one singular value off
+    np.save(path, transforms)
+    if repaired:
+        loaded, count, _ = load_object_transforms(path)
+        assert count == 1
+        np.testing.assert_allclose(loaded[3, :3, :3], _yaw(1.0), atol=1e-12)
+    else:
+        with pytest.raises(InputFormatError, match="frame 3 is not a rigid transform"):
+            load_object_transforms(path)
+
+
+def test_nearest_rotations_is_the_polar_factor():
+    rng = np.random.default_rng(3)
+    blocks = rng.normal(size=(50, 3, 3))
+    nearest, drift, det = nearest_rotations(blocks)
+    np.testing.assert_allclose(nearest @ np.swapaxes(nearest, 1, 2),
+                               np.broadcast_to(np.eye(3), blocks.shape), atol=1e-12)
+    # polar decomposition M = Q P with P symmetric positive semi-definite
+    sym = np.swapaxes(nearest, 1, 2) @ blocks
+    np.testing.assert_allclose(sym, np.swapaxes(sym, 1, 2), atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(sym) >= -1e-12)
+    np.testing.assert_allclose(drift, np.abs(np.linalg.svd(blocks)[1] - 1).max(-1))
+    np.testing.assert_allclose(det, np.linalg.det(blocks))
 
 
 def test_corrupt_object_poses_file(root):
@@ -315,6 +369,7 @@ def test_official_split_mode(root, tmp_path):
     assert source.load_sequence(SEQ).split == "train"
     assert source.load_sequence("20231003_1/tst").split == "test"
     assert "none of the official split lists" in _skip_reasons(source)["20231002/005"]
+    assert [s.kind for s in source.scan_skips()] == ["unlisted"]
     for name, _ in CORE4D_OFFICIAL_LISTS:
         shutil.copy(lists / name, root / name)
     assert Core4DSource(root, split_mode="official").sequence_ids() == source.sequence_ids()

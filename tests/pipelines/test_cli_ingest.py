@@ -13,7 +13,7 @@ import pytest
 
 from factories import write_core4d_root, write_interhuman_root
 from sketch2colab.datasets import MotionClip, load_motion_folder
-from sketch2colab.datasets.core4d import ACTION_CLASSES
+from sketch2colab.datasets.core4d import ACTION_CLASSES, action_class
 from sketch2colab.datasets.motion import SPLITS
 from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, list_shards
 from sketch2colab.pipelines import ingest
@@ -68,7 +68,8 @@ def test_synth_ingest_info_end_to_end(pipeline, capsys):
             assert clip.positions[..., 1].min() > -1e-4  # floor at y = 0
         if source == "core4d":
             assert all(re.fullmatch(r"2023100\d(_\d)?/\d{3}", c.source_id) for c in clips)
-            assert all(c.action in ACTION_CLASSES and c.text.startswith(c.action) for c in clips)
+            assert all(c.action in ACTION_CLASSES and c.action == action_class(c.text)
+                       for c in clips)
             assert all(c.object_anchors.shape[2] > 0 for c in clips)
         else:
             assert all(c.source_id.isdigit() and c.action == "" for c in clips)
@@ -199,6 +200,56 @@ def _skip_lines(out: str) -> dict[str, int]:
     return {kind: int(n) for n, kind in re.findall(r"^ +(\d+)  (\w+): ", out, re.M)}
 
 
+def test_every_skip_reason_is_counted_at_the_end(tmp_path, capsys):
+    raw = tmp_path / "CORE4D_Real"
+    ids = ("20231002/004", "20231002/005", "20231003_1/tst", "20231003_1/000", "20231004/001")
+    write_core4d_root(raw, sequence_ids=ids, num_frames=8)
+    motions = raw / "human_object_motions"
+    (motions / ids[1] / "person1_poses.npz").unlink()                          # missing_file
+    (motions / ids[2] / "object_metadata.json").write_text('{"obj_name": "vase007"}')  # mesh
+    np.save(motions / ids[3] / "smooth_objposes.npy", np.zeros((8, 4, 4)))    # invalid
+    (motions / "20231009").mkdir()                                             # empty_folder
+    assert main(["ingest", "--source", "core4d", "--root", str(raw), "--out",
+                 str(tmp_path / "m"), "--clip-frames", "4"]) == 0
+    out = capsys.readouterr().out
+    assert _skip_lines(out) == {"empty_folder": 1, "invalid": 1, "mesh": 1, "missing_file": 1}
+    assert "from 2 sequences" in out and "skipped 4 inputs" in out
+    skipped = json.loads((tmp_path / "m/meta/skipped.json").read_text())
+    assert sorted(s["source_id"] for s in skipped) == sorted([*ids[1:4], "20231009"])
+    info = json.loads((tmp_path / "m/meta/info.json").read_text())
+    assert info["extra"]["skipped_by_kind"] == _skip_lines(out)
+
+
+def test_core4d_labels_release_folder_and_dry_run_end_to_end(tmp_path, capsys):
+    """A CORE4D release folder with labels outside the nine classes: a dry run reports every
+    sequence, writes nothing, and the real run ingests them all as raise / other."""
+    real = tmp_path / "CORE4D" / "CORE4D_Real"
+    ids = ("20231002/004", "20231002/005", "20231003_1/tst")
+    write_core4d_root(real, sequence_ids=ids, num_frames=8)
+    labels = {ids[0]: "raise2_rot_obs1", ids[1]: "strike_obs0", ids[2]: "move1_obs3"}
+    (real / "action_labels.json").write_text(json.dumps(labels))
+    argv = ["ingest", "--source", "core4d", "--root", str(tmp_path / "CORE4D"), "--out",
+            str(tmp_path / "m"), "--clip-frames", "8"]
+    assert main([*argv, "--dry-run"]) == 0
+    dry = capsys.readouterr().out
+    assert not (tmp_path / "m").exists()
+    assert dry.startswith("dry run: would write 3 clips (") and "from 3 sequences" in dry
+    assert "nothing was written" in dry and "skipped 0 inputs" in dry
+    assert "note: --root is the release folder; read CORE4D_Real/" in dry
+    assert ("action classes (sequences): move1 1, raise 1, other 1; first tokens mapped to "
+            "other: strike") in dry
+    assert main(argv) == 0
+    wrote = capsys.readouterr().out
+    assert wrote.startswith("wrote: 3 clips (") and wrote.split("\n")[1:] == dry.split("\n")[1:]
+    clips = {c.source_id: (c.action, c.text) for c in load_motion_folder(tmp_path / "m")}
+    assert clips == {ids[0]: ("raise", "raise2_rot_obs1"), ids[1]: ("other", "strike_obs0"),
+                     ids[2]: ("move1", "move1_obs3")}
+    actions = json.loads((tmp_path / "m/meta/info.json").read_text())["extra"]["source"]["actions"]
+    assert actions["labels"] == {"move1_obs3": "move1", "raise2_rot_obs1": "raise",
+                                 "strike_obs0": "other"}
+    argv[argv.index("--root") + 1] = str(real)  # the same release named another way
+    assert main(argv) == 0
+    assert capsys.readouterr().out.startswith("already complete: 3 clips")
 
 
 
