@@ -10,8 +10,10 @@ On-disk format (the only one this module reads)::
     <root>/motions/<id>.pkl                     optional raw SMPL-X: data["person1"|"person2"]
                                                 with trans (T, 3), root_orient (T, 3), ...
     <root>/annots/<id>.txt                      descriptions, one per line (three in the release)
-    <root>/train.txt, val.txt, test.txt         split lists; ignore_list.txt: ids to drop
-                                                (see ``splits.py``; ``<root>/split/`` also works)
+    <root>/split/train.txt, val.txt, test.txt   split lists, each optional (missing splits
+                                                are derived, ``splits.py`` rule (c));
+                                                ignore_list.txt: ids to drop (the root itself
+                                                works too, as InterGen reads them)
 
 Conversion to the project's world frame (Y up, metres)::
 
@@ -22,15 +24,21 @@ subtracting the lowest joint height of the sequence, taken over both people and 
 (one shift for the pair, so their relative heights are kept).
 
 Global rotations: the root's global rotation R_z = A2R(root_orient) when the raw pkl holds
-``root_orient`` for that person (its frame count must match the processed file); otherwise
-it is *estimated* by :func:`estimate_root_rotation` from the hips and spine. Joints 1-21's
-local rotations are then chained to global with ``rotations.forward_kinematics``. The
-processed joint positions (the dataset's own) are the positions.
+``root_orient`` for that person; otherwise it is *estimated* by
+:func:`estimate_root_rotation` from the hips and spine. The processed data are the
+dataset's reference (InterGen never reads the pkl files): a pkl that cannot be used —
+unreadable, not a dict, or a ``root_orient`` whose frame count or values disagree with the
+processed motion — is ignored for the whole sequence, as if absent, and the fallback is
+recorded (a ``RepairRecord`` of kind ``raw_pkl_ignored``). Joints 1-21's local rotations
+are then chained to global with ``rotations.forward_kinematics``. The processed joint
+positions (the dataset's own) are the positions.
 
 Scan-time rejections (ignore list, a person's file or the descriptions missing, an id in
-no split list) are in :meth:`InterHumanSource.scan_skips`; ids named in a list but with no
-motion file are not inputs and are not reported. Content errors raise ``InputFormatError``
-from :meth:`InterHumanSource.load_sequence`, for ingest to record.
+no split list while all three lists exist) are in :meth:`InterHumanSource.scan_skips`;
+ids named in a list but with no motion file are not inputs and are not reported. Content
+errors raise ``InputFormatError`` from :meth:`InterHumanSource.load_sequence`, for ingest
+to record. Sequences of any length are loaded (InterGen drops motions shorter than 15
+frames; ingest skips those shorter than one clip, see ``pipelines/ingest.py``).
 
 Clips carry ``text`` = the descriptions joined by newlines and ``action`` = "" (InterHuman
 has no action classes). ``<root>/motions/*.pkl`` is unpickled: only read datasets you trust.
@@ -47,8 +55,8 @@ from sketch2colab.datasets.errors import InputFormatError
 from sketch2colab.datasets.motion import MotionClip, ObjectAsset
 from sketch2colab.datasets.rotations import A2R, R2six, forward_kinematics, six2R
 from sketch2colab.datasets.skeleton import HIPS, NUM_JOINTS, PELVIS, REST_OFFSETS
-from sketch2colab.datasets.sources import SkipRecord
-from sketch2colab.datasets.splits import read_interhuman_ignore_list, read_interhuman_splits
+from sketch2colab.datasets.sources import RepairRecord, SequenceError, SkipRecord
+from sketch2colab.datasets.splits import interhuman_splits, read_interhuman_ignore_list
 
 FPS = 30.0
 PROCESSED_DIR = "motions_processed"
@@ -143,7 +151,10 @@ def load_raw_root_orients(path: str | Path, num_frames: int) -> dict[str, np.nda
         entry = data.get(person)
         if not isinstance(entry, dict) or entry.get("root_orient") is None:
             continue
-        orient = np.asarray(entry["root_orient"], dtype=np.float64)
+        try:
+            orient = np.asarray(entry["root_orient"], dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise InputFormatError(f"{path}: {person}.root_orient is not numeric ({err})") from None
         if orient.shape != (num_frames, 3) or not np.all(np.isfinite(orient)):
             raise InputFormatError(f"{path}: {person}.root_orient must be finite with shape "
                                    f"({num_frames}, 3) to match the processed motion, got "
@@ -197,15 +208,16 @@ class InterHumanSource:
 
     Args:
         root: the dataset root (holding ``motions_processed/``).
+        split_seed: seed of the splits derived for missing split lists (``splits.py``).
 
     Raises:
-        InputFormatError: missing root or person folders, no motions, missing split lists.
+        InputFormatError: missing root or person folders, no motions, bad split lists.
     """
 
     dataset = "interhuman"
     fps = FPS
 
-    def __init__(self, root: str | Path) -> None:
+    def __init__(self, root: str | Path, split_seed: int = 0) -> None:
         self.root = Path(root)
         person_dirs = [self.root / PROCESSED_DIR / person for person in PERSON_KEYS]
         for folder in person_dirs:
@@ -215,32 +227,33 @@ class InterHumanSource:
         ids = sorted({p.stem for folder in person_dirs for p in folder.glob("*.npy")})
         if not ids:
             raise InputFormatError(f"{person_dirs[0]}: no <id>.npy motions found")
-        splits = read_interhuman_splits(self.root)
+        self._split_plan = interhuman_splits(self.root, ids, split_seed)
         ignored = read_interhuman_ignore_list(self.root)
         self._splits: dict[str, str] = {}
         self._skips: list[SkipRecord] = []
         for sid in ids:
-            reason = self._scan_reason(sid, splits, ignored)
+            kind, reason = self._scan_reason(sid, self._split_plan.assigned, ignored)
             if reason:
-                self._skips.append(SkipRecord(sid, str(self._motion_path(0, sid)), reason))
+                self._skips.append(SkipRecord(sid, str(self._motion_path(0, sid)), reason, kind))
             else:
-                self._splits[sid] = splits[sid]
+                self._splits[sid] = self._split_plan.assigned[sid]
 
     def _motion_path(self, person: int, sid: str) -> Path:
         return self.root / PROCESSED_DIR / PERSON_KEYS[person] / f"{sid}.npy"
 
-    def _scan_reason(self, sid: str, splits: dict[str, str], ignored: frozenset[str]) -> str:
-        """Why a sequence is rejected at scan time ("" if it is not)."""
+    def _scan_reason(self, sid: str, splits: dict[str, str], ignored: frozenset[str]
+                     ) -> tuple[str, str]:
+        """(skip kind, reason) of a sequence rejected at scan time, ("", "") if it is not."""
         if sid in ignored:
-            return "listed in ignore_list.txt"
+            return "ignored", "listed in ignore_list.txt"
         for person in range(len(PERSON_KEYS)):
             if not self._motion_path(person, sid).is_file():
-                return f"{self._motion_path(person, sid)}: missing"
+                return "missing_file", f"{self._motion_path(person, sid)}: missing"
         if not (self.root / ANNOTS_DIR / f"{sid}.txt").is_file():
-            return f"{self.root / ANNOTS_DIR / f'{sid}.txt'}: missing descriptions"
+            return "missing_file", f"{self.root / ANNOTS_DIR / f'{sid}.txt'}: missing descriptions"
         if sid not in splits:
-            return "in none of train.txt / val.txt / test.txt"
-        return ""
+            return "unlisted", "in none of train.txt / val.txt / test.txt"
+        return "", ""
 
     def sequence_ids(self) -> list[str]:
         """Ids that passed the scan, sorted."""
@@ -254,27 +267,51 @@ class InterHumanSource:
         """InterHuman is person-only: no objects."""
         return {}
 
+    def describe(self) -> dict:
+        """How the release was read (``meta/info.json``): where each split came from."""
+        return {"splits": dict(self._split_plan.sources),
+                "derived_splits": list(self._split_plan.derived)}
+
+    def _root_orients(self, source_id: str, num_frames: int
+                      ) -> tuple[dict[str, np.ndarray], list[RepairRecord]]:
+        """Root axis-angles from the raw pkl, or none (and a repair record) if unusable."""
+        raw = self.root / RAW_DIR / f"{source_id}.pkl"
+        if not raw.is_file():
+            return {}, []
+        try:
+            return load_raw_root_orients(raw, num_frames), []
+        except InputFormatError as err:
+            return {}, [RepairRecord(source_id, "raw_pkl_ignored",
+                                     f"{err}; used the processed data only (root rotation "
+                                     "estimated from the hips and spine)")]
+
     def load_sequence(self, source_id: str) -> MotionClip:
-        """Load one full sequence at 30 fps, Y up, floor at y = 0 (module docstring).
+        """Load one full sequence at 30 fps, Y up, floor at y = 0 (module docstring)."""
+        return self.load_sequence_with_repairs(source_id)[0]
+
+    def load_sequence_with_repairs(self, source_id: str
+                                   ) -> tuple[MotionClip, list[RepairRecord]]:
+        """Load one full sequence and say whether the raw pkl had to be ignored.
 
         Raises:
-            InputFormatError: unknown or rejected id, or a file breaks the format.
+            InputFormatError: unknown or rejected id, or a processed file breaks the format.
         """
         if source_id not in self._splits:
             raise InputFormatError(f"{self._motion_path(0, source_id)}: not a loadable "
                                    "sequence of this root (see scan_skips())")
         motions = [load_processed_motion(self._motion_path(p, source_id)) for p in range(2)]
         if len(motions[0]) != len(motions[1]):
-            raise InputFormatError(f"{self._motion_path(1, source_id)}: {len(motions[1])} "
-                                   f"frames but person1 has {len(motions[0])}; re-export the pair")
-        raw = self.root / RAW_DIR / f"{source_id}.pkl"
-        orients = load_raw_root_orients(raw, len(motions[0])) if raw.is_file() else {}
+            raise SequenceError(f"{self._motion_path(1, source_id)}: {len(motions[1])} frames "
+                                f"but person1 has {len(motions[0])}; re-export the pair",
+                                "frame_mismatch")
+        orients, repairs = self._root_orients(source_id, len(motions[0]))
         people = [person_motion_y_up(m, orients.get(key)) for m, key in zip(motions, PERSON_KEYS)]
         positions = np.stack([p for p, _ in people])                       # (2, T, 22, 3)
         positions[..., 1] -= positions[..., 1].min()                       # floor at y = 0
         text = "\n".join(read_descriptions(self.root / ANNOTS_DIR / f"{source_id}.txt"))
-        return MotionClip(
+        clip = MotionClip(
             clip_id=source_id, source_id=source_id, positions=positions,
             rotations_6d=R2six(np.stack([r for _, r in people])),      # (2, T, 22, 6)
             fps=FPS, split=self._splits[source_id], action="", text=text, dataset=self.dataset,
         )
+        return clip, repairs

@@ -1,6 +1,6 @@
 """Train / val / test assignment for the real loaders (CORE4D-Real, InterHuman).
 
-Two kinds of rule, both deterministic:
+Three rules, all deterministic:
 
 (a) **Paper split** (Supp. S4.1, "Datasets": CORE4D "80/5/15 train, val, and test", after
     COLLAGE). The sorted, de-duplicated ids are permuted by
@@ -22,9 +22,24 @@ Two kinds of rule, both deterministic:
     inventing a validation set would silently change the benchmark.
 
     InterHuman: ``train.txt``, ``val.txt``, ``test.txt`` (one id per line) and
-    ``ignore_list.txt`` (ids to drop; optional) at the dataset root, or in its ``split/``
-    folder as the InterGen release ships them. Ids in no list are skipped by the loader
-    with a recorded reason; ignored ids are skipped even when listed.
+    ``ignore_list.txt`` (ids to drop) at the dataset root, or in its ``split/`` folder as
+    the InterHuman release ships them. Each list is optional, as in InterGen's own
+    ``datasets/interhuman.py``, which opens each one tolerantly (one version of the InterGen
+    repository ships ``data/inter_human_processed/`` with only ``train.txt`` and
+    ``ignore_list.txt``). When all three split lists exist, an id in none of them is
+    skipped by the loader with a recorded reason. When some are missing, the missing
+    splits are **derived** (:func:`derive_splits`): the ids found on disk that no present
+    list names share the missing splits in the paper's proportions, deterministically from
+    the seed; the loader reports which splits were derived and how. Ignored ids are skipped
+    even when listed.
+
+(c) **Derived splits** (:func:`derive_splits`): rule (a) restricted to some of the
+    splits. For splits S (in train, val, test order) with paper percents p_s and
+    P = sum p_s, each split but the first gets ``round_half_up(p_s n / P)`` ids and the
+    first takes what rounding leaves; ids are taken in the order of
+    ``default_rng(seed).permutation`` over the sorted ids, splits in the order of S. With
+    S = (train, val, test) this is exactly the paper split; with S = (val, test) the ids
+    go 1 : 3 (5 : 15) to val and test.
 
 An id listed in two different splits is an error in the list files (``InputFormatError``).
 """
@@ -32,12 +47,14 @@ An id listed in two different splits is an error in the list files (``InputForma
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
+from sketch2colab.datasets.motion import SPLITS
 
 PAPER_PERCENT: tuple[int, int, int] = (80, 5, 15)  # train, val, test
 
@@ -54,9 +71,28 @@ INTERHUMAN_IGNORE_LIST = "ignore_list.txt"
 INTERHUMAN_SPLIT_FOLDERS: tuple[str, ...] = (".", "split")  # searched in this order
 
 
-def _round_half_up_percent(num_ids: int, percent: int) -> int:
-    """round_half_up(percent * num_ids / 100) in exact integer arithmetic."""
-    return (percent * num_ids * 2 + 100) // 200
+def _round_half_up_fraction(num_ids: int, part: int, whole: int) -> int:
+    """round_half_up(part * num_ids / whole) in exact integer arithmetic."""
+    return (part * num_ids * 2 + whole) // (2 * whole)
+
+
+def split_counts(num_ids: int, splits: tuple[str, ...] = SPLITS) -> tuple[int, ...]:
+    """Ids per split when ``num_ids`` ids share ``splits`` in the paper's proportions.
+
+    See the module docstring, rule (c): every split but the first is rounded half up, the
+    first takes what rounding leaves.
+
+    Raises:
+        ConfigError: negative ``num_ids``, or ``splits`` empty, repeated or not in SPLITS.
+    """
+    if num_ids < 0:
+        raise ConfigError(f"num_ids must be >= 0, got {num_ids}")
+    if not splits or len(set(splits)) != len(splits) or not set(splits) <= set(SPLITS):
+        raise ConfigError(f"splits must be distinct names from {SPLITS}, got {splits!r}")
+    percent = dict(zip(SPLITS, PAPER_PERCENT))
+    whole = sum(percent[s] for s in splits)
+    rest = [_round_half_up_fraction(num_ids, percent[s], whole) for s in splits[1:]]
+    return (num_ids - sum(rest), *rest)
 
 
 def paper_split_counts(num_ids: int) -> tuple[int, int, int]:
@@ -64,11 +100,30 @@ def paper_split_counts(num_ids: int) -> tuple[int, int, int]:
 
     See the module docstring for the rounding rule.
     """
-    if num_ids < 0:
-        raise ConfigError(f"num_ids must be >= 0, got {num_ids}")
-    n_val = _round_half_up_percent(num_ids, PAPER_PERCENT[1])
-    n_test = _round_half_up_percent(num_ids, PAPER_PERCENT[2])
-    return num_ids - n_val - n_test, n_val, n_test
+    return split_counts(num_ids, SPLITS)
+
+
+def derive_splits(ids: Iterable[str], seed: int, splits: tuple[str, ...] = SPLITS
+                  ) -> dict[str, str]:
+    """Assign ids to ``splits`` in the paper's proportions, deterministic from ``seed``.
+
+    Module docstring, rule (c); ``derive_splits(ids, seed)`` is the paper split (a).
+
+    Args:
+        ids: sequence ids (any order, duplicates ignored).
+        seed: non-negative integer seed of the permutation.
+        splits: the splits to fill, in train, val, test order.
+
+    Returns:
+        ``{id: split}`` for every distinct id.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"split_seed must be a non-negative integer, got {seed!r}")
+    ordered = sorted(set(ids))
+    counts = split_counts(len(ordered), tuple(s for s in SPLITS if s in splits))
+    names = np.repeat(np.array([s for s in SPLITS if s in splits], dtype=object), counts)
+    permutation = np.random.default_rng(int(seed)).permutation(len(ordered))
+    return {ordered[index]: str(names[rank]) for rank, index in enumerate(permutation)}
 
 
 def paper_split(ids: Iterable[str], seed: int) -> dict[str, str]:
@@ -81,14 +136,7 @@ def paper_split(ids: Iterable[str], seed: int) -> dict[str, str]:
     Returns:
         ``{id: "train" | "val" | "test"}`` for every distinct id.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"split_seed must be a non-negative integer, got {seed!r}")
-    ordered = sorted(set(ids))
-    n_train, n_val, _ = paper_split_counts(len(ordered))
-    permutation = np.random.default_rng(int(seed)).permutation(len(ordered))
-    names = np.array(["train"] * n_train + ["val"] * n_val
-                     + ["test"] * (len(ordered) - n_train - n_val), dtype=object)
-    return {ordered[index]: str(names[rank]) for rank, index in enumerate(permutation)}
+    return derive_splits(ids, seed, SPLITS)
 
 
 def core4d_id_from_list_entry(entry: object, where: str = "CORE4D split list") -> str:
@@ -161,22 +209,67 @@ def _read_id_lines(path: Path) -> list[str]:
     return [line.strip() for line in text.splitlines() if line.strip()]
 
 
+def find_interhuman_split_lists(root: str | Path) -> dict[str, Path]:
+    """The InterHuman split lists present: ``{split: path}`` (root first, then ``split/``)."""
+    root = Path(root)
+    found = {split: _find_interhuman_list(root, name) for name, split in INTERHUMAN_SPLIT_LISTS}
+    return {split: path for split, path in found.items() if path is not None}
+
+
 def read_interhuman_splits(root: str | Path) -> dict[str, str]:
-    """InterHuman's ``train.txt`` / ``val.txt`` / ``test.txt`` -> ``{id: split}``.
+    """The InterHuman split lists present -> ``{id: split}`` (missing lists are allowed).
 
     Raises:
-        InputFormatError: a list file is missing from both ``root`` and ``root/split``, or
-            one id is listed in two splits.
+        InputFormatError: a list is unreadable, or one id is listed in two splits.
     """
-    root = Path(root)
     assigned: dict[str, str] = {}
-    for name, split in INTERHUMAN_SPLIT_LISTS:
-        path = _find_interhuman_list(root, name)
-        if path is None:
-            raise InputFormatError(f"{root / name}: InterHuman split list not found (also "
-                                   f"looked in {root / 'split'}); restore it from the release")
+    for split, path in find_interhuman_split_lists(root).items():
         _merge_listed(assigned, _read_id_lines(path), split, path)
     return assigned
+
+
+@dataclass(frozen=True)
+class InterHumanSplits:
+    """The split of every InterHuman id found, and where each split came from.
+
+    Attributes:
+        assigned: ``{id: split}``; ids absent are in no split (skipped by the loader).
+        sources: ``{split: how}``, e.g. ``"listed in split/train.txt"`` or
+            ``"derived: ..."`` (stored in ``meta/info.json``).
+        derived: the splits that had no list.
+    """
+
+    assigned: dict[str, str]
+    sources: dict[str, str]
+    derived: tuple[str, ...]
+
+
+def interhuman_splits(root: str | Path, ids: Iterable[str], seed: int) -> InterHumanSplits:
+    """Listed splits plus, for the lists that are missing, derived ones (module docstring).
+
+    Args:
+        root: the InterHuman root.
+        ids: every id found on disk (ignored and broken ones included, so that fixing or
+            un-ignoring one sequence does not move the others).
+        seed: seed of the derived splits.
+
+    Raises:
+        InputFormatError: a list is unreadable or one id is listed in two splits.
+    """
+    root = Path(root)
+    lists = find_interhuman_split_lists(root)
+    assigned = read_interhuman_splits(root)
+    derived = tuple(s for s in SPLITS if s not in lists)
+    sources = {s: f"listed in {lists[s].relative_to(root).as_posix()}" for s in lists}
+    if derived:
+        unlisted = sorted(set(ids) - set(assigned))
+        assigned.update(derive_splits(unlisted, seed, derived))
+        percents = " : ".join(str(PAPER_PERCENT[SPLITS.index(s)]) for s in derived)
+        how = (f"derived: the {len(unlisted)} ids found in no present list, shared by "
+               f"{'/'.join(derived)} in the paper's proportions {percents} (seed {seed}; "
+               "datasets/splits.py rule (c))")
+        sources.update({s: how for s in derived})
+    return InterHumanSplits(assigned, {s: sources[s] for s in SPLITS}, derived)
 
 
 def read_interhuman_ignore_list(root: str | Path) -> frozenset[str]:

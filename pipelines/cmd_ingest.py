@@ -38,8 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="skip (record in meta/skipped.json) or fail on a bad sequence")
     p.add_argument("--split-mode", choices=SPLIT_MODES, default=None,
                    help="core4d: paper 80/5/15 split (default) or official lists; "
-                        "interhuman: official only")
-    p.add_argument("--seed", type=int, default=0, help="seed of the paper split")
+                        "interhuman: official only (missing lists are derived)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the core4d paper split and of derived interhuman splits")
     p.add_argument("--dry-run", action="store_true",
                    help="read and validate every sequence, report what would be ingested, "
                         "write nothing")
@@ -52,7 +53,7 @@ def open_source(name: str, root: Path, config: IngestConfig) -> SequenceSource:
         from sketch2colab.datasets.core4d import Core4DSource
         return Core4DSource(root, split_mode=config.split_mode, split_seed=config.seed)
     from sketch2colab.datasets.interhuman import InterHumanSource
-    return InterHumanSource(root)
+    return InterHumanSource(root, split_seed=config.seed)
 
 
 def config_from_args(args: argparse.Namespace) -> IngestConfig:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from sketch2colab.datasets.interhuman import (
     InterHumanSource, Z_UP_TO_Y_UP, estimate_root_rotation, person_motion_y_up,
 )
 from sketch2colab.datasets.rotations import A2R, R2six
+from sketch2colab.datasets.sources import skip_kind
+from sketch2colab.datasets.splits import derive_splits, paper_split
 from sketch2colab.datasets.skeleton import REST_POSE
 
 
@@ -111,6 +114,7 @@ def test_ignore_list_and_unlisted_ids_are_recorded(tmp_path):
     assert source.sequence_ids() == ["1", "3"]
     assert _skip_reasons(source) == {"2": "listed in ignore_list.txt",
                                      "4": "in none of train.txt / val.txt / test.txt"}
+    assert {s.source_id: s.kind for s in source.scan_skips()} == {"2": "ignored", "4": "unlisted"}
     with pytest.raises(InputFormatError, match="scan_skips"):
         source.load_sequence("2")
 
@@ -148,35 +152,67 @@ def test_bad_processed_motion(tmp_path, change, message):
     assert "person1/1.npy" in str(info.value) and "\n" not in str(info.value)
 
 
-def test_corrupt_files(tmp_path):
-    write_interhuman_root(tmp_path, ids=("1", "2", "3"), splits={"train": ["1", "2", "3"]})
+def test_corrupt_processed_files_and_annots(tmp_path):
+    write_interhuman_root(tmp_path, ids=("1", "3"), splits={"train": ["1", "3"]})
     _processed(tmp_path, "1").write_bytes(b"\x93NUMPY\x01\x00garbage")
-    (tmp_path / "motions" / "2.pkl").write_bytes(b"not a pickle")
     (tmp_path / "annots" / "3.txt").write_text("\n  \n")
     source = InterHumanSource(tmp_path)
     with pytest.raises(InputFormatError, match="1.npy: cannot read the motion"):
         source.load_sequence("1")
-    with pytest.raises(InputFormatError, match="2.pkl: cannot read the raw motion"):
-        source.load_sequence("2")
     with pytest.raises(InputFormatError, match="3.txt: holds no description"):
         source.load_sequence("3")
 
 
-def test_frame_count_mismatches(tmp_path):
-    write_interhuman_root(tmp_path, ids=("1", "2"), splits={"train": ["1", "2"]})
+def test_processed_frame_count_mismatch_between_people(tmp_path):
+    write_interhuman_root(tmp_path, ids=("1",), splits={"train": ["1"]})
     _save(_processed(tmp_path, "1", 2), np.load(_processed(tmp_path, "1", 2))[:-2])
-    raw = tmp_path / "motions" / "2.pkl"
-    data = pickle.loads(raw.read_bytes())
+    with pytest.raises(InputFormatError, match="6 frames but person1 has 8") as info:
+        InterHumanSource(tmp_path).load_sequence("1")
+    assert skip_kind(info.value) == "frame_mismatch"
+
+
+def _shorter_root_orient(data):
     data["person2"]["root_orient"] = data["person2"]["root_orient"][:-1]
-    raw.write_bytes(pickle.dumps(data))
-    source = InterHumanSource(tmp_path)
-    with pytest.raises(InputFormatError, match="6 frames but person1 has 8"):
-        source.load_sequence("1")
-    with pytest.raises(InputFormatError, match=r"person2.root_orient .* \(8, 3\)"):
-        source.load_sequence("2")
-    raw.write_bytes(pickle.dumps([1, 2]))
-    with pytest.raises(InputFormatError, match="expected a dict"):
-        source.load_sequence("2")
+    return data
+
+
+def _nan_root_orient(data):
+    data["person1"]["root_orient"][3, 0] = np.nan
+    return data
+
+
+def _text_root_orient(data):
+    data["person1"]["root_orient"] = "not numbers"
+    return data
+
+
+@pytest.mark.parametrize("change, detail", [
+    (_shorter_root_orient, r"person2.root_orient must be finite with shape \(8, 3\) to match "
+                           r"the processed motion, got \(7, 3\)"),
+    (_nan_root_orient, "person1.root_orient must be finite"),
+    (_text_root_orient, "person1.root_orient is not numeric"),
+    (lambda data: [1, 2], "expected a dict with 'person1'/'person2', got list"),
+    (None, "cannot read the raw motion"),
+])
+def test_unusable_raw_pkl_falls_back_to_the_processed_data(tmp_path, change, detail):
+    """The processed motion is the reference; a pkl that disagrees with it is ignored, as if
+    absent (root rotation estimated), and the fallback is recorded."""
+    write_interhuman_root(tmp_path, ids=("2",), splits={"train": ["2"]})
+    raw = tmp_path / "motions" / "2.pkl"
+    pkl = raw.read_bytes()
+    raw.write_bytes(b"not a pickle" if change is None else
+                    pickle.dumps(change(pickle.loads(pkl))))
+    clip, repairs = InterHumanSource(tmp_path).load_sequence_with_repairs("2")
+    assert [(r.source_id, r.kind) for r in repairs] == [("2", "raw_pkl_ignored")]
+    assert re.search(detail, repairs[0].detail) and "2.pkl" in repairs[0].detail
+    assert "used the processed data only" in repairs[0].detail
+    raw.unlink()
+    without, none = InterHumanSource(tmp_path).load_sequence_with_repairs("2")
+    assert none == []
+    np.testing.assert_array_equal(clip.rotations_6d, without.rotations_6d)
+    np.testing.assert_array_equal(clip.positions, without.positions)
+    raw.write_bytes(pkl)
+    assert InterHumanSource(tmp_path).load_sequence_with_repairs("2")[1] == []
 
 
 def test_missing_and_empty_roots(tmp_path):
@@ -188,10 +224,60 @@ def test_missing_and_empty_roots(tmp_path):
     (tmp_path / "motions_processed" / "person2").mkdir()
     with pytest.raises(InputFormatError, match="no <id>.npy motions"):
         InterHumanSource(tmp_path)
-    write_interhuman_root(tmp_path, ids=("1",))
+
+
+def _intergen_layout(root, ids, train, ignore=()):
+    """The lists of InterGen's own data/inter_human_processed/: train.txt and
+    ignore_list.txt only (here in split/, as the InterHuman release ships its lists)."""
+    write_interhuman_root(root, ids=ids, splits={"train": list(train)}, ignore=ignore)
+    (root / "split").mkdir()
+    for name in ("val.txt", "test.txt"):
+        (root / name).unlink()
+    for name in ("train.txt", "ignore_list.txt"):
+        (root / name).rename(root / "split" / name)
+
+
+def test_only_train_and_ignore_list_ingests_every_sequence(tmp_path):
+    ids = tuple(str(i) for i in range(1, 13))
+    _intergen_layout(tmp_path, ids, train=ids[:8], ignore=("12",))
+    source = InterHumanSource(tmp_path, split_seed=4)
+    assert source.sequence_ids() == sorted(ids[:11])
+    assert _skip_reasons(source) == {"12": "listed in ignore_list.txt"}
+    splits = {sid: source.load_sequence(sid).split for sid in source.sequence_ids()}
+    assert {sid for sid, s in splits.items() if s == "train"} == set(ids[:8])
+    # ids 9..12 are in no list: val/test derived 5 : 15 over them (12 included, then ignored)
+    want = derive_splits(ids[8:], 4, ("val", "test"))
+    assert sorted(want.values()) == ["test", "test", "test", "val"]
+    assert {sid: splits[sid] for sid in ids[8:11]} == {sid: want[sid] for sid in ids[8:11]}
+    notes = source.describe()
+    assert notes["derived_splits"] == ["val", "test"]
+    assert notes["splits"]["train"] == "listed in split/train.txt"
+    assert notes["splits"]["val"] == notes["splits"]["test"]
+    assert notes["splits"]["val"].startswith("derived: the 4 ids found in no present list, "
+                                             "shared by val/test in the paper's proportions "
+                                             "5 : 15 (seed 4")
+    again = InterHumanSource(tmp_path, split_seed=4)
+    assert {sid: again.load_sequence(sid).split for sid in again.sequence_ids()} == splits
+
+
+def test_no_split_lists_is_the_paper_split(tmp_path):
+    ids = tuple(str(i) for i in range(20))
+    write_interhuman_root(tmp_path, ids=ids, num_frames=2)
+    for name in ("train.txt", "val.txt", "test.txt"):
+        (tmp_path / name).unlink()
+    source = InterHumanSource(tmp_path, split_seed=2)
+    assert {sid: source.load_sequence(sid).split for sid in ids} == paper_split(ids, 2)
+    assert source.describe()["derived_splits"] == ["train", "val", "test"]
+
+
+def test_only_val_missing_puts_every_unlisted_id_in_val(tmp_path):
+    write_interhuman_root(tmp_path, ids=("1", "2", "3", "4"),
+                          splits={"train": ["1"], "test": ["2"]})
     (tmp_path / "val.txt").unlink()
-    with pytest.raises(InputFormatError, match="val.txt: InterHuman split list not found"):
-        InterHumanSource(tmp_path)
+    source = InterHumanSource(tmp_path)
+    assert {sid: source.load_sequence(sid).split for sid in source.sequence_ids()} == {
+        "1": "train", "2": "test", "3": "val", "4": "val"}
+    assert source.scan_skips() == []
 
 
 def test_split_lists_in_split_folder(tmp_path):

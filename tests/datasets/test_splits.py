@@ -11,8 +11,9 @@ import pytest
 
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.splits import (
-    CORE4D_OFFICIAL_LISTS, core4d_id_from_list_entry, paper_split, paper_split_counts,
-    read_core4d_official_splits, read_interhuman_ignore_list, read_interhuman_splits,
+    CORE4D_OFFICIAL_LISTS, core4d_id_from_list_entry, derive_splits, find_interhuman_split_lists,
+    interhuman_splits, paper_split, paper_split_counts, read_core4d_official_splits,
+    read_interhuman_ignore_list, read_interhuman_splits, split_counts,
 )
 
 REFERENCE_LISTS = Path(__file__).resolve().parents[1] / "data" / "core4d_official_lists"  # real lists, CC BY 4.0
@@ -146,11 +147,72 @@ def test_interhuman_lists_at_root_and_in_split_folder(tmp_path):
     assert read_interhuman_ignore_list(other) == frozenset({"2", "7"})
 
 
-def test_interhuman_lists_errors(tmp_path):
+def test_interhuman_lists_are_each_optional_and_still_checked(tmp_path):
     (tmp_path / "train.txt").write_text("1\n")
     (tmp_path / "val.txt").write_text("")
-    with pytest.raises(InputFormatError, match="test.txt: InterHuman split list not found"):
-        read_interhuman_splits(tmp_path)
+    assert read_interhuman_splits(tmp_path) == {"1": "train"}
+    assert set(find_interhuman_split_lists(tmp_path)) == {"train", "val"}
+    assert read_interhuman_splits(tmp_path / "nowhere") == {}
     (tmp_path / "test.txt").write_text("1\n")
     with pytest.raises(InputFormatError, match="'1' is listed as 'test'"):
         read_interhuman_splits(tmp_path)
+    (tmp_path / "test.txt").write_bytes(b"\xff\xfe\x00bad")
+    with pytest.raises(InputFormatError, match="test.txt: cannot read id list"):
+        read_interhuman_splits(tmp_path)
+
+
+@pytest.mark.parametrize("n, splits, expected", [
+    (10, ("train", "val", "test"), (7, 1, 2)),
+    (10, ("val", "test"), (2, 8)),       # 5 : 15 -> test = round(7.5) = 8, val the rest
+    (4, ("val", "test"), (1, 3)),
+    (3, ("val", "test"), (1, 2)),        # round(2.25) = 2
+    (2, ("val", "test"), (0, 2)),        # round(1.5) = 2: halves round up
+    (9, ("train", "test"), (8, 1)),      # 80 : 15 -> round(9 * 15 / 95) = round(1.42) = 1
+    (7, ("val",), (7,)), (0, ("train", "val"), (0, 0)),
+])
+def test_split_counts_hand_cases(n, splits, expected):
+    assert split_counts(n, splits) == expected
+
+
+def test_split_counts_properties_and_errors():
+    for n in range(0, 200):
+        for splits in (("train", "val", "test"), ("val", "test"), ("train", "test"),
+                       ("train", "val")):
+            counts = split_counts(n, splits)
+            assert sum(counts) == n and min(counts) >= 0
+    for bad in ((), ("val", "val"), ("dev",)):
+        with pytest.raises(ConfigError, match="splits must be distinct names"):
+            split_counts(3, bad)
+
+
+def test_derive_splits_is_the_paper_split_restricted():
+    ids = [f"{i}" for i in range(40)]
+    assert derive_splits(ids, 7) == paper_split(ids, 7)
+    derived = derive_splits(ids[::-1], 7, ("val", "test"))
+    assert derived == derive_splits(ids, 7, ("val", "test"))       # order free
+    permuted = [sorted(ids)[i] for i in np.random.default_rng(7).permutation(40)]
+    assert {k for k, v in derived.items() if v == "val"} == set(permuted[:10])
+    assert sum(v == "test" for v in derived.values()) == 30
+    assert derive_splits(ids, 8, ("val", "test")) != derived
+    assert derive_splits([], 0, ("test",)) == {}
+
+
+def _lists(root, **lists):
+    for split, ids in lists.items():
+        (root / f"{split}.txt").write_text("".join(f"{i}\n" for i in ids))
+
+
+def test_interhuman_splits_listed_and_derived(tmp_path):
+    ids = [str(i) for i in range(10)]
+    _lists(tmp_path, train=ids[:6], val=ids[6:7], test=ids[7:8])
+    full = interhuman_splits(tmp_path, ids, seed=0)
+    assert full.derived == () and "8" not in full.assigned and "9" not in full.assigned
+    assert full.sources == {"train": "listed in train.txt", "val": "listed in val.txt",
+                            "test": "listed in test.txt"}
+    (tmp_path / "test.txt").unlink()
+    partial = interhuman_splits(tmp_path, ids, seed=0)
+    assert partial.derived == ("test",)
+    assert {i: partial.assigned[i] for i in ("7", "8", "9")} == dict.fromkeys("789", "test")
+    assert partial.sources["test"].startswith("derived: the 3 ids found in no present list, "
+                                              "shared by test in the paper's proportions 15")
+    assert list(partial.sources) == ["train", "val", "test"]

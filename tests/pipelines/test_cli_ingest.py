@@ -252,6 +252,44 @@ def test_core4d_labels_release_folder_and_dry_run_end_to_end(tmp_path, capsys):
     assert capsys.readouterr().out.startswith("already complete: 3 clips")
 
 
+def test_interhuman_with_only_train_and_ignore_list_end_to_end(tmp_path, capsys):
+    """InterGen's own data/inter_human_processed/ holds only train.txt and ignore_list.txt."""
+    raw = tmp_path / "interhuman"
+    ids = tuple(str(i) for i in range(1, 11))
+    write_interhuman_root(raw, ids=ids, num_frames=8, splits={"train": list(ids[:6])},
+                          ignore=("10",))
+    for name in ("val.txt", "test.txt"):
+        (raw / name).unlink()
+    assert main(["ingest", "--source", "interhuman", "--root", str(raw), "--out",
+                 str(tmp_path / "m"), "--clip-frames", "8", "--seed", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "from 9 sequences" in out and _skip_lines(out) == {"ignored": 1}
+    assert "  splits val, test: derived: the 4 ids found in no present list" in out
+    assert out.count("derived:") == 1 and "train" not in out.split("derived:")[1]
+    clips = list(load_motion_folder(tmp_path / "m"))
+    assert sorted(c.source_id for c in clips) == sorted(ids[:9])
+    assert {c.source_id for c in clips if c.split == "train"} == set(ids[:6])
+    assert sorted(c.split for c in clips if c.source_id in ids[6:]) == ["test", "test", "val"]
+    notes = json.loads((tmp_path / "m/meta/info.json").read_text())["extra"]["source"]
+    assert notes["derived_splits"] == ["val", "test"]
+    assert notes["splits"]["train"] == "listed in train.txt"
+
+
+def test_repairs_are_printed_and_counted(tmp_path, capsys):
+    raw = tmp_path / "interhuman"
+    write_interhuman_root(raw, ids=("1", "2"), num_frames=8, splits={"train": ["1", "2"]})
+    (raw / "motions" / "2.pkl").write_bytes(b"truncated")
+    assert main(["ingest", "--source", "interhuman", "--root", str(raw), "--out",
+                 str(tmp_path / "m"), "--clip-frames", "8"]) == 0
+    out = capsys.readouterr().out
+    assert (f"repaired 1 sequences (0 frames): raw_pkl_ignored: raw motions/<id>.pkl unusable; "
+            f"root rotation estimated from the processed joints instead "
+            f"(see {tmp_path / 'm' / 'meta/repairs.json'})") in out
+    repairs = json.loads((tmp_path / "m/meta/repairs.json").read_text())
+    assert [(r["source_id"], r["kind"]) for r in repairs] == [("2", "raw_pkl_ignored")]
+    info = json.loads((tmp_path / "m/meta/info.json").read_text())
+    assert info["extra"]["repairs_by_kind"] == {"raw_pkl_ignored": {"sequences": 1, "frames": 0}}
+    assert sorted(c.source_id for c in load_motion_folder(tmp_path / "m")) == ["1", "2"]
 
 
 def test_short_sequences_are_skipped_never_padded(tmp_path, capsys):
