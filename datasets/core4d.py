@@ -32,9 +32,10 @@ silently; see ``sources.SKIP_KINDS``):
   (max |σ_i - 1| <= ``ROTATION_ROUNDOFF`` = 1e-5 over the singular values σ_i of R), and
   replaced by their nearest rotation U Vᵀ (polar decomposition, R = U diag(σ) Vᵀ) when
   they drift further, up to ``ROTATION_DRIFT_TOL`` = 0.2: CORE4D's time alignment
-  interpolates whole 4x4 matrices linearly and the poses are then smoothed, and a linear
-  blend of two rotations θ apart has singular values (1, cos θ/2, cos θ/2), so 0.2
-  admits blends of rotations up to 73° apart. Repaired frames are counted (a
+  (``benchmarks/data_processing/utils/time_align.py``) blends whole 4x4 matrices linearly
+  and the released file is a smoothed version (``smooth_objposes``); a linear blend of
+  two rotations θ apart has singular values (1, cos θ/2, cos θ/2), so 0.2 admits blends
+  of rotations up to 73° apart. Repaired frames are counted (a
   ``RepairRecord``, in ``meta/info.json``). A block with det <= 0 (a reflection) or a
   singular value further from 1 (a scale) is not a rotation: the sequence is skipped.
   The bottom row of the 4x4 is not read (CORE4D's own tools ignore it too);
