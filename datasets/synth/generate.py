@@ -74,6 +74,16 @@ def _object_catalogue(seed: int) -> dict[str, ObjectAsset]:
     return {n: make_object(n[:-3], n, _rng(seed, f"object/{n}")) for n in names}
 
 
+def core4d_scenario(index: int) -> str:
+    """The scene script of CORE4D sequence ``index`` (module docstring)."""
+    return OBJECT_SCENARIOS[index % len(OBJECT_SCENARIOS)]
+
+
+def interhuman_scenario(index: int) -> str:
+    """The scene script of InterHuman sequence ``index`` (module docstring)."""
+    return PERSON_SCENARIOS[index % len(PERSON_SCENARIOS)]
+
+
 def core4d_sequence(config: SynthConfig, root: Path, index: int,
                     objects: dict[str, ObjectAsset], used: list[str]) -> tuple[str, str, str]:
     """Generate and write CORE4D sequence ``index``; returns (``date/seq``, label, role)."""
@@ -90,8 +100,7 @@ def core4d_sequence(config: SynthConfig, root: Path, index: int,
         if role == "train" and name not in used:
             used.append(name)
     asset = objects[name]
-    scene = animate_scene(object_scene(OBJECT_SCENARIOS[index % len(OBJECT_SCENARIOS)], rng,
-                                       CORE4D_FPS, asset))
+    scene = animate_scene(object_scene(core4d_scenario(index), rng, CORE4D_FPS, asset))
     spelled = name.capitalize() if index % 2 else name
     write_core4d_sequence(root / "human_object_motions" / date / seq, scene, spelled,
                           f"object_models/{asset.category}/{name}_m.obj", rng)
@@ -121,8 +130,7 @@ def interhuman_sequence(config: SynthConfig, root: Path, index: int) -> tuple[st
     """Generate and write InterHuman sequence ``index``; returns (id, split)."""
     seq_id = str(index + 1)
     rng = _rng(config.seed, f"interhuman/{seq_id}")
-    scene = animate_scene(person_scene(PERSON_SCENARIOS[index % len(PERSON_SCENARIOS)], rng,
-                                       INTERHUMAN_FPS))
+    scene = animate_scene(person_scene(interhuman_scenario(index), rng, INTERHUMAN_FPS))
     write_interhuman_sequence(root, seq_id, scene, rng)
     return seq_id, INTERHUMAN_SPLIT_PATTERN[index % len(INTERHUMAN_SPLIT_PATTERN)]
 
