@@ -86,7 +86,8 @@ def _yaw_to_z(forward: np.ndarray) -> np.ndarray:
     return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
 
 
-def intergen_rows(motion: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+def intergen_rows(motion: np.ndarray, rng: np.random.Generator, refloor: bool = True
+                  ) -> dict[str, np.ndarray]:
     """One person's file block (T, 492), Z up -> InterGen's per-frame rows (steps 1-4).
 
     Returns:
@@ -97,11 +98,11 @@ def intergen_rows(motion: np.ndarray, rng: np.random.Generator) -> dict[str, np.
         motion = motion[start:start + WINDOW]
     z_up = motion[:, :66].reshape(-1, 22, 3).astype(np.float64)
     positions = z_up @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # (x, z, -y)
-    return canonical_rows(positions, motion[:, 186:312].reshape(-1, 21, 6), 1.0)
+    return canonical_rows(positions, motion[:, 186:312].reshape(-1, 21, 6), 1.0, refloor)
 
 
-def canonical_rows(positions: np.ndarray, rotations: np.ndarray, frame_ratio: float
-                   ) -> dict[str, np.ndarray]:
+def canonical_rows(positions: np.ndarray, rotations: np.ndarray, frame_ratio: float,
+                   refloor: bool = True) -> dict[str, np.ndarray]:
     """Steps 2-4 of the module docstring on Y-up positions.
 
     Args:
@@ -109,13 +110,16 @@ def canonical_rows(positions: np.ndarray, rotations: np.ndarray, frame_ratio: fl
         rotations: (T, 21, 6) local 6D rotations of joints 1-21.
         frame_ratio: frame duration over 1/30 s (2 at 15 fps): the contact displacement limit
             is scaled so it means the same speed, and velocities are given per 1/30 s.
+        refloor: step 2 (InterGen's floor at the lowest joint); False keeps the heights as
+            given (the floor the people stand on).
 
     Returns:
         ``positions`` (T-1, 22, 3) m, ``velocities`` (T-1, 22, 3) m per 1/30 s, ``rotations``
         (T-1, 21, 6), ``contacts`` (T-1, 4) bool in :data:`FOOT_JOINTS` order.
     """
     pos = np.array(positions, np.float64)
-    pos[..., 1] -= pos[..., 1].min()
+    if refloor:
+        pos[..., 1] -= pos[..., 1].min()
     pos -= pos[0, 0] * np.array([1.0, 0.0, 1.0])
     across = pos[0, HIPS[1]] - pos[0, HIPS[0]]
     forward = np.cross([0.0, 1.0, 0.0], across)

@@ -4,11 +4,13 @@
 ``out_dir/interhuman/`` (the InterHuman root); see ``writers.py`` for the files. Layout rules:
 
 * CORE4D sequence i lives in ``human_object_motions/<DATES[i % 3]>/<i // 3 + 1:03d>``; its
-  scenario is ``OBJECT_SCENARIOS[i % 4]``. Role by ``i % 7``: 1 -> test on a seen object (one
+  scenario is ``OBJECT_SCENARIOS[i % len(OBJECT_SCENARIOS)]`` (:func:`core4d_scenario`). Role
+  by ``i % 7``: 1 -> test on a seen object (one
   already used in training), 2 -> test on an unseen object (from a held-out set), else train;
   written to the three official list files (entries ``"<date>.<seq>"``). Odd i spell the object
   capitalised in ``object_metadata.json`` (``Box021``), to exercise case-insensitive matching.
-* InterHuman sequence i has id ``str(i + 1)``, scenario ``PERSON_SCENARIOS[i % 3]`` and split
+* InterHuman sequence i has id ``str(i + 1)``, scenario
+  ``PERSON_SCENARIOS[i % len(PERSON_SCENARIOS)]`` (:func:`interhuman_scenario`) and split
   ``INTERHUMAN_SPLIT_PATTERN[i % 10]``; with two or more sequences the last id is also put on
   ``ignore_list.txt`` (its files exist), to exercise the ignore path.
 

@@ -126,6 +126,31 @@ def grip_frames(asset: ObjectAsset) -> tuple[GripFrame, GripFrame]:
     return frames[0], frames[1]
 
 
+def push_frames(asset: ObjectAsset) -> tuple[GripFrame, ...]:
+    """Where hands push or pull on the four upright faces: ends 0, 1 (as :func:`grip_frames`)
+    then sides 2, 3 (the other horizontal axis, one way then the other).
+
+    Each wrist sits ``PALM_OFFSET`` outside the surface point nearest to a probe out along the
+    face's outward direction at 80 % of the object's half-height above its centre, the two
+    hands' probes ``0.3 x`` the face's width to either side of the middle (clipped to 6-25 cm).
+    """
+    verts = asset.vertices.astype(np.float64)
+    mesh = trimesh.Trimesh(verts, asset.faces, process=False)
+    axis = -grip_frames(asset)[0].outward
+    other = np.cross(_UP, axis)
+    height = 0.8 * verts[:, 1].max()
+    frames = []
+    for outward in (-axis, axis, -other, other):
+        reach = float((verts @ outward).max())
+        left = np.cross(_UP, -outward)
+        spacing = float(np.clip(0.3 * np.ptp(verts @ left), 0.06, 0.25))
+        probes = np.stack([(reach + 0.3) * outward + height * _UP + k * spacing * left
+                           for k in (1.0, -1.0, 0.0)])
+        surface = trimesh.proximity.closest_point(mesh, probes)[0]
+        frames.append(GripFrame(wrists=surface + PALM_OFFSET * outward, outward=outward))
+    return tuple(frames)
+
+
 def floor_height(asset: ObjectAsset) -> float:
     """Translation y that puts the upright object's lowest vertex on the floor (y = 0)."""
     return float(-asset.vertices[:, 1].min())

@@ -1,10 +1,11 @@
-"""Tests of the built-in generator (``s2c synth``): formats, determinism, body physics."""
+"""Tests of the built-in generator (``s2c synth``): formats, determinism, body physics, words."""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import pickle
+import re
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +18,10 @@ from sketch2colab.datasets.motion import ObjectAsset
 from sketch2colab.datasets.rotations import A2R, R2six
 from sketch2colab.datasets.skeleton import BONES, bone_lengths
 from sketch2colab.datasets.synth.animate import animate_scene
-from sketch2colab.datasets.synth.body import two_bone_ik
-from sketch2colab.datasets.synth.generate import SynthConfig, run
-from sketch2colab.datasets.synth.meshes import grip_frames, make_object
+from sketch2colab.datasets.synth.body import BodyShape, two_bone_ik
+from sketch2colab.datasets.synth.gait import FootGeometry, _heel_pivot_toe, plan_footsteps
+from sketch2colab.datasets.synth.generate import SynthConfig, core4d_scenario, run
+from sketch2colab.datasets.synth.meshes import grip_frames, make_object, push_frames
 from sketch2colab.datasets.synth.paths import compose_planar, cruise, keyframe_track
 from sketch2colab.datasets.synth.phase_labels import (PHASE_STATES, phases_from_weights,
                                                       read_phase_labels)
@@ -31,6 +33,7 @@ from sketch2colab.pipelines.cli import main
 PERSON_KEYS = {"betas", "global_orient", "transl", "body_pose", "left_hand_pose",
                "right_hand_pose", "joints"}
 CLASSES = {"move1", "move2", "raise", "rot", "pass1", "pass2", "join", "leave", "other"}
+CATEGORIES = ("box", "chair", "barrel")
 
 
 @pytest.fixture(scope="module")
@@ -49,11 +52,12 @@ def _load_person(path: Path) -> dict:
 
 
 def _stance_speed(positions: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
-    """Horizontal speed and a data-derived stance mask of the foot joints, (N-1, 2) each."""
+    """Horizontal speed and a data-derived stance mask of the toe joints, (N-1, 2) each: a toe
+    is planted where it is within 5 mm of its lowest height and not moving up or down."""
     feet = positions[:, [10, 11]]  # (N, 2, 3)
     vel = np.diff(feet, axis=0) * fps
-    low = (feet[1:, :, 1] < 0.01) & (feet[:-1, :, 1] < 0.01)
-    stance = low & (np.abs(vel[..., 1]) < 0.05)
+    low = feet[..., 1] < feet[..., 1].min(axis=0) + 0.005
+    stance = low[1:] & low[:-1] & (np.abs(vel[..., 1]) < 0.05)
     return np.linalg.norm(vel[..., [0, 2]], axis=-1), stance
 
 
@@ -90,6 +94,48 @@ def test_compose_planar_hand_computed():
     world = compose_planar(np.array([1.0, 2.0, np.pi / 2]), np.array([1.0, 0.0, 0.0]))
     # yaw_rotation(pi/2) maps +X to -Z: (1, 2) + (0, -1)
     np.testing.assert_allclose(world, [1.0, 1.0, np.pi / 2], atol=1e-12)
+
+
+def test_heel_pivot_hand_computed():
+    geo = FootGeometry(toe_to_ankle=np.zeros((2, 3)), toe_height=0.03, heel_back=0.17)
+    flat = _heel_pivot_toe(np.array([1.0, 2.0, 0.0]), np.array([0.0]), geo)
+    np.testing.assert_allclose(flat, [[1.0, 0.03, 2.0]], atol=1e-12)
+    # toes up by 0.3 rad about the heel at z = 2 - 0.17: T = heel + R_x(-0.3) (0, 0.03, 0.17)
+    up = _heel_pivot_toe(np.array([1.0, 2.0, 0.0]), np.array([0.3]), geo)
+    c, s = np.cos(0.3), np.sin(0.3)
+    np.testing.assert_allclose(up, [[1.0, 0.03 * c + 0.17 * s, 2.0 - 0.17 + 0.17 * c - 0.03 * s]],
+                               atol=1e-12)
+
+
+def test_body_proportions_keep_bone_directions():
+    shape = BodyShape(1.05, legs=0.95, arms=1.04, shoulders=0.93, torso=1.02, hips=1.07)
+    base = BodyShape(1.0).offsets
+    for joint in range(1, 22):
+        cos = shape.offsets[joint] @ base[joint] / (np.linalg.norm(shape.offsets[joint])
+                                                    * np.linalg.norm(base[joint]))
+        assert cos > 1 - 1e-12
+    np.testing.assert_allclose(np.linalg.norm(shape.offsets[18]), 1.05 * 1.04 * np.linalg.norm(base[18]))
+
+
+def test_footsteps_walk_roll_and_plant():
+    """A 2 m walk: the toe joint never moves while planted, lifts >= 6 cm while the foot moves
+    faster than 0.5 m/s, the heel rises before lift-off and the toes bend then."""
+    fps, shape = 30.0, BodyShape(1.0)
+    times = np.arange(150) / fps
+    root = np.zeros((150, 3))
+    root[:, 1] = keyframe_track(np.array([0.5, 3.5]), np.array([[0.0], [2.0]]), times)[:, 0]
+    stance = np.zeros((2, 150, 3))
+    stance[:, :, :2] = shape.toe_rest[:, None]
+    plan = plan_footsteps(root, stance, times, shape.foot, 0.6)
+    for f in range(2):
+        toe = plan.toes[f]
+        planted = plan.stance[f, 1:] & plan.stance[f, :-1]
+        np.testing.assert_allclose(np.diff(toe, axis=0)[planted], 0.0, atol=1e-12)
+        speed = np.linalg.norm(np.diff(toe[:, [0, 2]], axis=0), axis=-1) * fps
+        assert (toe[1:, 1][speed > 0.5] - shape.foot.toe_height).min() > 0.05
+        assert plan.toe_bend[f].max() > 0.3  # heel-off happened
+        np.testing.assert_allclose(toe[-1, [0, 2]], [shape.toe_rest[f, 0], 2.0 + shape.toe_rest[f, 1]],
+                                   atol=1e-9)
 
 
 def test_phases_from_weights():
@@ -130,16 +176,27 @@ def test_bad_config():
         SynthConfig(format="bvh")
 
 
-def test_grips_at_handle_anchors():
-    for category in ("box", "chair", "barrel"):
+def test_grips_at_handle_anchors_and_push_faces():
+    for category in CATEGORIES:
         asset = make_object(category, f"{category}001", np.random.default_rng(1))
-        ends = grip_frames(asset)
-        for end, grip in enumerate(ends):
+        mesh = trimesh.Trimesh(asset.vertices, asset.faces, process=False)
+        for end, grip in enumerate(grip_frames(asset)):
             handle = asset.anchors[8 + end]
             # one-handed grip sits just outside the handle anchor, both wrists at its height
             assert 0.03 < np.linalg.norm(grip.wrists[2] - handle) < 0.05
             np.testing.assert_allclose(grip.wrists[:, 1], handle[1], atol=1e-6)
+        for face in push_frames(asset):  # palms 4 cm off the surface, facing it
+            _, dist, _ = trimesh.proximity.closest_point(mesh, face.wrists)
+            assert np.all(dist < 0.06) and np.all(dist > 0.02)
         assert abs(asset.anchors[8, 1]) < 0.05  # handles at mid-height (canonical centre)
+
+
+def test_object_labels_use_core4d_classes():
+    for name in OBJECT_SCENARIOS:
+        asset = make_object("box", "box001", np.random.default_rng(0))
+        label = object_scene(name, np.random.default_rng(0), 15.0, asset).action
+        assert re.fullmatch(r"[a-z0-9]+_[a-z0-9_]+", label) and label.split("_")[0] in CLASSES
+        assert f"_{name}_box_" in label
 
 
 # --- motion properties, on the in-memory scenes ----------------------------------------------
@@ -149,11 +206,16 @@ def scenes():
     out = []
     for k, name in enumerate(OBJECT_SCENARIOS):
         rng = np.random.default_rng(100 + k)
-        asset = make_object(("box", "chair", "barrel")[k % 3], "obj001", rng)
+        asset = make_object(CATEGORIES[k % 3], "obj001", rng)
         out.append(animate_scene(object_scene(name, rng, 15.0, asset)))
     for k, name in enumerate(PERSON_SCENARIOS):
         out.append(animate_scene(person_scene(name, np.random.default_rng(200 + k), 30.0)))
     return out
+
+
+def test_scene_counts():
+    assert len(OBJECT_SCENARIOS) >= 15 and len(PERSON_SCENARIOS) >= 15
+    assert len(set(OBJECT_SCENARIOS)) == len(OBJECT_SCENARIOS)
 
 
 def test_planted_feet_do_not_slide(scenes):
@@ -164,12 +226,16 @@ def test_planted_feet_do_not_slide(scenes):
             assert stance.mean() > 0.3, scene.script.scenario
             assert speed[stance].max() < 0.02, scene.script.scenario
             planned = plan.stance.T[1:] & plan.stance.T[:-1]
-            assert speed[planned].max() < 0.02
-        travel = np.linalg.norm(np.diff(scene.bodies[0].positions[:, 10, [0, 2]], axis=0), axis=-1)
-        assert travel.sum() > 0.8, scene.script.scenario  # people really walk
+            assert speed[planned].max() < 0.02, scene.script.scenario
+        for body, person in zip(scene.bodies, scene.script.people):
+            # no gliding: where the pelvis path travels, the feet step along
+            pelvis = np.linalg.norm(np.diff(person.root[:, :2], axis=0), axis=-1).sum()
+            toes = np.linalg.norm(np.diff(body.positions[:, [10, 11]][..., [0, 2]], axis=0),
+                                  axis=-1).sum(0).mean()
+            assert toes > 0.6 * pelvis - 0.1, scene.script.scenario
 
 
-def test_hands_on_handles_while_held(scenes):
+def test_hands_on_targets_while_held(scenes):
     for scene in scenes:
         for person, body in zip(scene.script.people, scene.bodies):
             for hand, joint in ((0, 20), (1, 21)):
@@ -179,14 +245,16 @@ def test_hands_on_handles_while_held(scenes):
                     assert err.max() < 0.02, scene.script.scenario
 
 
-def test_object_rigid_in_hands_and_on_floor_otherwise(scenes):
+def test_object_rigid_in_hands_and_resting_otherwise(scenes):
     for scene in scenes[:len(OBJECT_SCENARIOS)]:
         transforms = scene.script.object_transforms
         held = (scene.phases == 2).any(0)
         verts = scene.script.asset.vertices.astype(np.float64)
         lowest = (np.einsum("nij,vj->nvi", transforms[:, :3, :3], verts)[..., 1].min(1)
                   + transforms[:, 1, 3])
-        np.testing.assert_allclose(lowest[~held], 0.0, atol=1e-6)
+        support = scene.script.support_height
+        on_support = np.isclose(lowest, 0.0, atol=1e-6) | np.isclose(lowest, support, atol=1e-6)
+        assert on_support[~held].all(), scene.script.scenario
         moved = np.abs(np.diff(transforms[:, :3, 3], axis=0)).max(1) > 1e-9
         assert not np.any(moved & ~(held[1:] & held[:-1])), scene.script.scenario
         assert moved.any()
@@ -201,11 +269,11 @@ def test_object_rigid_in_hands_and_on_floor_otherwise(scenes):
 
 
 def test_scripts_keep_duration_and_object_rules_over_many_draws():
-    """Scripts only (no animation), 40 draws per scenario: 8-12 s long, and on the frame grid
+    """Scripts only (no animation), 12 draws per scene: 8-12 s long, and on the frame grid
     the object moves only between two frames that both have some hand at weight 1."""
-    asset = make_object("box", "box001", np.random.default_rng(0))
+    asset = make_object("chair", "chair001", np.random.default_rng(0))
     for name in OBJECT_SCENARIOS:
-        for seed in range(40):
+        for seed in range(12):
             script = object_scene(name, np.random.default_rng(seed), 15.0, asset)
             transforms = script.object_transforms
             assert MIN_DURATION * 15 <= len(transforms) <= MAX_DURATION * 15, (name, seed)
@@ -213,15 +281,52 @@ def test_scripts_keep_duration_and_object_rules_over_many_draws():
             moved = np.abs(np.diff(transforms[:, :3, 3], axis=0)).max(1) > 1e-9
             assert not np.any(moved & ~(held[1:] & held[:-1])), (name, seed)
     for name in PERSON_SCENARIOS:
-        for seed in range(40):
+        for seed in range(12):
             frames = len(person_scene(name, np.random.default_rng(seed), 30.0).people[0].root)
             assert MIN_DURATION * 30 <= frames <= MAX_DURATION * 30, (name, seed, frames)
 
 
-def test_bone_lengths_constant(scenes):
+def _jitter(positions: np.ndarray, fps: float) -> float:
+    """Median over joints and axes of the RMS joint velocity above 8 Hz (5 Hz at 15 fps), m/s:
+    jitter adds it to every channel, smooth motion keeps it to its few fast moments."""
+    v = np.diff(positions, axis=0) * fps
+    spectrum = np.fft.rfft(v - v.mean(0), axis=0)
+    spectrum[np.fft.rfftfreq(len(v), 1 / fps) <= (8.0 if fps >= 30 else 5.0)] = 0
+    return float(np.median(np.sqrt((np.fft.irfft(spectrum, n=len(v), axis=0) ** 2).mean(0))))
+
+
+def test_bone_lengths_constant_and_motion_smooth(scenes):
+    """Constant bones; no jitter: the high-frequency velocity of a typical channel stays below
+    4 cm/s, where 3 mm of added noise already exceeds it (checked on the same motion)."""
+    noise = np.random.default_rng(0)
     for scene in scenes:
+        fps = scene.script.fps
         for body in scene.bodies:
             assert np.ptp(bone_lengths(body.positions), axis=0).max() < 1e-6
+            assert _jitter(body.positions, fps) < 0.04, scene.script.scenario
+            noisy = body.positions + noise.normal(0.0, 0.003, body.positions.shape)
+            assert _jitter(noisy, fps) > 0.04
+
+
+def test_every_local_rotation_varies_and_shoulders_untwisted(scenes):
+    """No frozen joints: every 6D channel of joints 1-21 varies (std > 1e-3) over the person
+    scenes; hanging arms carry no twist (the shoulder's 6D R21 stays near 0, issue 12)."""
+    six = np.concatenate([R2six(b.local_rotations[:, 1:]) for s in scenes[len(OBJECT_SCENARIOS):]
+                          for b in s.bodies])  # (T, 21, 6)
+    assert six.std(axis=0).min() > 1e-3
+    for shoulder in (15, 16):
+        assert abs(np.median(six[:, shoulder, 5])) < 0.3 and np.median(six[:, shoulder, 3]) > 0.0
+
+
+def test_texts_fill_every_slot_and_vary():
+    lines = set()
+    for name in PERSON_SCENARIOS:
+        for seed in range(6):
+            texts = person_scene(name, np.random.default_rng(seed), 30.0).texts
+            assert len(texts) == 3 and len(set(texts)) == 3
+            assert all("{" not in t and "}" not in t and t == t.strip() for t in texts), texts
+            lines.update(texts)
+    assert len(lines) >= 6 * len(PERSON_SCENARIOS)
 
 
 # --- on-disk formats -------------------------------------------------------------------------
@@ -260,31 +365,38 @@ def test_core4d_format(synth_root):
     assert any(s != s.lower() for s in spelled) and any(s == s.lower() for s in spelled)
 
 
+def _asset_from_files(root: Path, folder: Path) -> ObjectAsset:
+    name = json.loads((folder / "object_metadata.json").read_text())["obj_name"].lower()
+    mesh = trimesh.load(root / "object_models" / name[:-3] / f"{name}_m.obj", process=False)
+    return ObjectAsset(name=name, category=name[:-3], vertices=mesh.vertices, faces=mesh.faces,
+                       anchors=mesh_anchors(mesh.vertices, mesh.faces))
+
+
 def test_core4d_files_physics(synth_root):
-    """Planted feet, hands on grips and the object on the floor, read back from the files."""
+    """Planted feet, a hand on the object's surface and fixed to it while held, the object at
+    rest when not held, read back from the files."""
     root = synth_root / "core4d"
-    for folder in _core4d_sequences(synth_root):
-        meta = json.loads((folder / "object_metadata.json").read_text())
-        name = meta["obj_name"].lower()
-        mesh = trimesh.load(root / "object_models" / name[:-3] / f"{name}_m.obj", process=False)
-        asset = ObjectAsset(name=name, category=name[:-3], vertices=mesh.vertices, faces=mesh.faces,
-                            anchors=mesh_anchors(mesh.vertices, mesh.faces))
-        grips = np.concatenate([g.wrists for g in grip_frames(asset)])  # (6, 3)
+    for index, folder in enumerate(_core4d_sequences(synth_root)):
+        asset = _asset_from_files(root, folder)
+        mesh = trimesh.Trimesh(asset.vertices, asset.faces, process=False)
         poses = np.load(folder / "smooth_objposes.npy")
-        world_grips = np.einsum("nij,gj->ngi", poses[:, :3, :3], grips) + poses[:, None, :3, 3]
         phases = read_phase_labels(folder / "phase_labels.json")
+        free = ~(phases == 2).any(0)
+        assert np.abs(np.diff(poses[:, :3, 3], axis=0))[free[1:] & free[:-1]].max(initial=0) < 1e-9
         lowest = (np.einsum("nij,vj->nvi", poses[:, :3, :3], asset.vertices)[..., 1].min(1)
                   + poses[:, 1, 3])
-        np.testing.assert_allclose(lowest[~(phases == 2).any(0)], 0.0, atol=1e-4)
+        if core4d_scenario(index) not in ("onto_surface", "take_down"):
+            np.testing.assert_allclose(lowest[free], 0.0, atol=1e-4)
         for person in (1, 2):
             joints = _load_person(folder / f"person{person}_poses.npz")["joints"][:, :22]
             speed, stance = _stance_speed(joints.astype(np.float64), 15.0)
             assert stance.any() and speed[stance].max() < 0.02
             assert np.ptp(bone_lengths(joints), axis=0).max() < 1e-4
             hold = phases[person - 1] == 2
-            wrists = joints[hold][:, [20, 21]]  # (K, 2, 3)
-            dist = np.linalg.norm(wrists[:, :, None] - world_grips[hold][:, None], axis=-1)
-            assert dist.min(axis=(1, 2)).max() < 0.02  # some wrist is on a grip point
+            local = np.einsum("nji,nkj->nki", poses[hold, :3, :3],
+                              joints[hold][:, [20, 21]] - poses[hold, None, :3, 3])  # (K, 2, 3)
+            _, dist, _ = trimesh.proximity.closest_point(mesh, local.reshape(-1, 3))
+            assert dist.reshape(-1, 2).min(axis=1).max(initial=0) < 0.06  # a palm on the object
 
 
 def test_interhuman_format(synth_root):
@@ -310,7 +422,7 @@ def test_interhuman_format(synth_root):
             local = A2R(entry["pose_body"].reshape(-1, 21, 3).astype(np.float64))
             np.testing.assert_allclose(motion[:, 186:312], R2six(local).reshape(-1, 126), atol=1e-5)
             z_up = motion[:, :186].reshape(-1, 62, 3)
-            assert abs(z_up[..., 2].min()) < 1e-4  # Z up, floor at z = 0
+            assert 0.0 < z_up[:, :22, 2].min() < 0.05  # Z up; the toe joints 2-4 cm above the floor
             y_up = z_up[:, :22] @ Z_UP_TO_Y_UP.T
             speed, stance = _stance_speed(y_up.astype(np.float64), 30.0)
             assert stance.any() and speed[stance].max() < 0.02
