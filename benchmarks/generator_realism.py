@@ -14,7 +14,13 @@ does, mirrored copies included):
    (goal 0.7-1.5 for every joint);
 2. foot contact: the share of frames with InterGen's contact flag set, averaged over its
    four flags (ankles and feet joints; definition in ``intergen_reference.py``: displacement
-   below 3.16 cm per frame and height below 12 cm / 5 cm), goal 55-75 %;
+   below 3.16 cm per frame and height below 12 cm / 5 cm), goal 55-75 %, with the heights
+   taken two ways: after InterGen's floor at the lowest joint (exactly its processing), and
+   above the floor the generated people stand on (the soles at y = 0; the toe joints sit
+   about 3 cm above it). Clean generated data re-floored at its lowest joint has its
+   standing toes at 0, while in the real statistics the feet joints average 5.7 cm (toe)
+   and 10.9 cm (ankle): the real data's lowest joint lies well below where standing toes
+   are, so the second way compares heights as the real data has them;
 3. mean joint heights (m) and the pelvis's mean canonical z / xz std (forward travel);
 4. local rotations: per joint the mean std of the six 6D channels and its ratio to real, the
    number of the 126 channels whose std is below 1e-3 (frozen; goal 0), and the left
@@ -80,24 +86,24 @@ def pooled(rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
 
-def interhuman_rows(root: Path, seed: int) -> dict[str, np.ndarray]:
+def interhuman_rows(root: Path, seed: int, refloor: bool = True) -> dict[str, np.ndarray]:
     """InterGen rows of every person of every sequence file, with mirrored copies."""
     rng = np.random.default_rng(seed)
     rows = []
     for path in sorted((root / "motions_processed" / "person1").glob("*.npy"), key=lambda p: int(p.stem)):
         for person in ("person1", "person2"):
-            one = intergen_rows(np.load(path.parent.parent / person / path.name), rng)
+            one = intergen_rows(np.load(path.parent.parent / person / path.name), rng, refloor)
             rows += [one, mirrored(one)]
     return pooled(rows)
 
 
-def core4d_rows(clips: list) -> dict[str, np.ndarray]:
+def core4d_rows(clips: list, refloor: bool = True) -> dict[str, np.ndarray]:
     """The same rows for the CORE4D clips (15 fps; velocities per 1/30 s), mirrored too."""
     rows = []
     for clip in clips:
         for h in range(clip.num_humans):
             local = R2six(global_to_local(six2R(clip.rotations_6d[h].astype(np.float64))))
-            one = canonical_rows(clip.positions[h], local[:, 1:], 30.0 / clip.fps)
+            one = canonical_rows(clip.positions[h], local[:, 1:], 30.0 / clip.fps, refloor)
             rows += [one, mirrored(one)]
     return pooled(rows)
 
@@ -161,14 +167,22 @@ def print_joint_table(gen: dict, core: dict, real: dict) -> None:
           f"every joint: {_flag(bool(((ratios >= lo) & (ratios <= hi)).all()))}")
 
 
-def print_summary(gen: dict, core: dict, real: dict, loaded: dict, counts: dict, timing: dict,
-                  sequences: int) -> None:
+def print_summary(gen: dict, core: dict, sole: dict, core_sole: dict, real: dict, loaded: dict,
+                  counts: dict, timing: dict, sequences: int) -> None:
     """Rows 2-8 of the module docstring."""
-    contact, real_contact = float(np.mean(gen["contact"])), float(np.mean(real["contact"]))
-    print(f"\nfoot contact (InterGen flag, ankles/feet): real {real_contact:.1%} "
-          f"({real['contact'][0]:.1%} / {real['contact'][1]:.1%}), generated {contact:.1%} "
-          f"({gen['contact'][0]:.1%} / {gen['contact'][1]:.1%}), core4d {float(np.mean(core['contact'])):.1%}; "
-          f"goal 55-75 %: {_flag(CONTACT_GOAL[0] <= contact <= CONTACT_GOAL[1])}")
+    real_contact = float(np.mean(real["contact"]))
+    print(f"\nfoot contact, InterGen's flag (ankles / feet joints): real {real_contact:.1%} "
+          f"({real['contact'][0]:.1%} / {real['contact'][1]:.1%}); goal 55-75 %")
+    for name, fig, core_fig in (("heights after InterGen's floor at the lowest joint", gen, core),
+                                ("heights above the floor the people stand on", sole, core_sole)):
+        contact = float(np.mean(fig["contact"]))
+        print(f"  {name:52s}: generated {contact:.1%} ({fig['contact'][0]:.1%} / "
+              f"{fig['contact'][1]:.1%}), core4d {float(np.mean(core_fig['contact'])):.1%}: "
+              f"{_flag(CONTACT_GOAL[0] <= contact <= CONTACT_GOAL[1])}")
+    print(f"  mean feet-joint heights (ankle, toe), real {real['mean_height_m'][7]:.3f}, "
+          f"{real['mean_height_m'][10]:.3f} m; generated after the lowest-joint floor "
+          f"{gen['mean_height_m'][7]:.3f}, {gen['mean_height_m'][10]:.3f}; above the floor "
+          f"{sole['mean_height_m'][7]:.3f}, {sole['mean_height_m'][10]:.3f}")
     print(f"pelvis canonical z mean (m): real {real['pelvis_mean_z']:.3f}, generated "
           f"{gen['pelvis_mean_z']:.3f}; xz std real {real['pelvis_std_xz'][0]:.3f}/"
           f"{real['pelvis_std_xz'][1]:.3f}, generated {gen['pelvis_std_xz'][0]:.3f}/{gen['pelvis_std_xz'][1]:.3f}")
@@ -203,17 +217,19 @@ def main(argv: list[str] | None = None) -> int:
         root = args.keep or Path(tmp)
         timing = generate(root, args.sequences, args.seed)
         gen = motion_figures(interhuman_rows(root / "interhuman", args.seed))
+        sole = motion_figures(interhuman_rows(root / "interhuman", args.seed, refloor=False))
         inter = InterHumanSource(root / "interhuman")
         inter_clips = [inter.load_sequence(s) for s in inter.sequence_ids()]
         core = Core4DSource(root / "core4d")
         core_clips = [core.load_sequence(s) for s in core.sequence_ids()]
         core_fig = motion_figures(core4d_rows(core_clips))
+        core_sole = motion_figures(core4d_rows(core_clips, refloor=False))
         loaded = {"interhuman": loader_figures(inter_clips), "core4d": loader_figures(core_clips)}
         counts = texts_and_scenes(root, args.sequences)
     print(f"generator realism: {args.sequences} sequences per format, seed {args.seed}; real = "
           "InterHuman (InterGen global_mean/std)\n")
     print_joint_table(gen, core_fig, real)
-    print_summary(gen, core_fig, real, loaded, counts, timing, args.sequences)
+    print_summary(gen, core_fig, sole, core_sole, real, loaded, counts, timing, args.sequences)
     return 0
 
 

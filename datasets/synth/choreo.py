@@ -48,6 +48,31 @@ def walk(actor: Actor, t0: float, start: np.ndarray, stop: np.ndarray, speed: fl
     return t1
 
 
+def pace(actor: Actor, t0: float, rng: np.random.Generator, look_at: np.ndarray,
+         reach: tuple[float, float] = (0.2, 0.45)) -> float:
+    """A step or two to a new spot ``reach`` m away (any direction), ending turned towards the
+    floor point ``look_at``; returns when it ends. Keys only (before the path is fixed)."""
+    pose = actor.pose(t0)
+    angle = rng.uniform(-np.pi, np.pi)
+    xz = pose[:2] + rng.uniform(*reach) * np.array([np.sin(angle), np.cos(angle)])
+    t1 = t0 + rng.uniform(0.8, 1.3)
+    actor.key(t0, pose)
+    actor.key(t1, np.array([*xz, pose[2] + np.angle(np.exp(1j * (heading_towards(xz, look_at) - pose[2])))]))
+    return t1
+
+
+def walk_off(actor: Actor, t0: float, rng: np.random.Generator, distance: tuple[float, float],
+             speed: float) -> float:
+    """Turn away (90-180 degrees either way) and walk off; returns the arrival time."""
+    pose = actor.pose(t0)
+    heading = pose[2] + rng.choice([-1.0, 1.0]) * rng.uniform(0.5 * np.pi, 0.95 * np.pi)
+    turned = np.array([*pose[:2], heading])
+    actor.key(t0, pose)
+    actor.key(t0 + 0.6, turned)
+    goal = pose[:2] + rng.uniform(*distance) * np.array([np.sin(heading), np.cos(heading)])
+    return walk(actor, t0 + 0.6, turned, np.array([*goal, heading]), speed)
+
+
 def wave(actor: Actor, hand: int, t0: float, t1: float, rng: np.random.Generator) -> dict:
     """Raise the hand above the shoulder and wave it side to side (about 2 Hz)."""
     s, scale = side_of(hand), actor.shape.scale

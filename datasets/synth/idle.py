@@ -12,7 +12,7 @@ Rules (all drawn from the actor's generator; times on the actor's frame grid):
 * **weight shifts**: in standing runs of at least 1.5 s the pelvis shifts from foot to foot
   (keys every 0.9-2.0 s, up to 3 cm to either side, cruise-eased);
 * **small steps and a resting leg**: in standing runs of at least 1.5 s without contact, an
-  event every 0.8-2 s: with probability 0.4 one leg rests for 1-3.5 s (its heel raised by
+  event every 0.7-1.6 s: with probability 0.4 one leg rests for 1-3.5 s (its heel raised by
   0.35-0.6 rad about the toes, the weight shifted 2-4 cm onto the other leg), otherwise one
   foot steps 12-28 cm forward or back, 8-16 cm sideways or turns 0.2-0.45 rad, or (with
   probability 0.6, when it has moved) back to where it stood.
@@ -146,9 +146,9 @@ def small_steps(actor) -> None:
                          if kind == 0 else
                          np.array([side_of(foot) * rng.uniform(0.08, 0.16) * scale, 0.0, 0.0])
                          if kind == 1 else np.array([0.0, 0.0, side_of(foot) * rng.uniform(0.2, 0.45)]))
-            actor.stance(foot, (t, t + 0.4), (1e9, 1e9 + 1), delta)
+            actor.stance(foot, (t, t + 0.8), (1e9, 1e9 + 1), delta)
             moved[foot] = moved[foot] + delta
-            t += rng.uniform(0.8, 2.0)
+            t += rng.uniform(0.7, 1.6)
 
 
 def add_idle(actor) -> None:

@@ -36,6 +36,9 @@ def push(rng, fps: float):
     a_end = compose_planar(a.pose(arrive), np.array([0.0, 0.25, 0.0]))
     a.key(hit - 0.1, a.pose(arrive))
     a.key(hit + 0.3, a_end)
+    back = hit + stumble + rng.uniform(0.8, 1.4)  # then B squares up and A steps back
+    choreo.pace(b, back, rng, a_end[:2], (0.2, 0.45))
+    choreo.pace(a, back + rng.uniform(0.0, 0.5), rng, b_end[:2], (0.2, 0.4))
     reach, release = (hit - 0.45, hit - 0.05), (hit + 0.15, hit + 0.45)
     for h in (0, 1):
         s = 1.0 if h == 0 else -1.0
@@ -97,14 +100,19 @@ def talk(rng, fps: float):
         actor.key(rng.uniform(0.5, 1.5), poses[p])
     turns, t, speaker = [], rng.uniform(0.3, 0.8), int(rng.integers(2))
     both_hands = rng.random() < 0.4
-    while t < times[-1] - 1.5:
+    while t < times[-1] - 1.5:  # who speaks when; now and then someone takes a step or two
         length = min(rng.uniform(2.0, 3.5), times[-1] - 0.3 - t)
-        actor, listener = actors[speaker], actors[1 - speaker]
-        hands = (0, 1) if both_hands else (actor.hand,)
-        choreo.beats(actor, hands, t, t + length, rng)
-        choreo.nod(listener, t + 0.4, t + min(length, 1.6), actor.head(), int(rng.integers(1, 3)))
-        turns.append(speaker)
+        turns.append((speaker, t, length))
+        if rng.random() < 0.7 and t > 1.6:
+            mover = int(speaker if rng.random() < 0.6 else 1 - speaker)
+            choreo.pace(actors[mover], t + rng.uniform(0.0, 0.6), rng,
+                        actors[1 - mover].pose(t)[:2], (0.15, 0.4))
         t, speaker = t + length + rng.uniform(0.2, 0.6), 1 - speaker
+    for speaker, t, length in turns:
+        actor, listener = actors[speaker], actors[1 - speaker]
+        choreo.beats(actor, (0, 1) if both_hands else (actor.hand,), t, t + length, rng)
+        choreo.nod(listener, t + 0.4, t + min(length, 1.6), actor.head(), int(rng.integers(1, 3)))
+    turns = [s for s, _, _ in turns]
     return actors, {"first": turns[0], "turns": len(turns), "both_hands": both_hands}
 
 
@@ -242,7 +250,12 @@ def sit_side(rng, fps: float):
     t = max(sit_at) + 0.4
     if times[-1] - t > 1.2:
         choreo.beats(actors[talker], (actors[talker].hand,), t, times[-1] - 0.1, rng)
-    return actors, {"speed": speed, "talker": talker}
+    crosser = int(rng.integers(2)) if rng.random() < 0.7 else -1
+    if crosser >= 0 and times[-1] - sit_at[crosser] > 2.0:  # one leg over the other
+        t0 = sit_at[crosser] + rng.uniform(0.3, 0.8)
+        actors[crosser].lift_foot(int(rng.integers(2)), t0, min(t0 + rng.uniform(2.0, 4.0), times[-1] + 1.0),
+                                  0.28 * actors[crosser].shape.scale, 0.12)
+    return actors, {"speed": speed, "talker": talker, "crossed": crosser >= 0}
 
 
 def shoulder_tap(rng, fps: float):
@@ -264,11 +277,15 @@ def shoulder_tap(rng, fps: float):
     b.key(0.0, b_pose)
     b.key(tap + 0.4, b_pose)
     turn = 1.0 if shoulder == 0 else -1.0
+    b.key(tap + 0.85, compose_planar(b_pose, np.array([0.0, 0.07, turn * np.pi / 2])))  # this way round
     b.key(tap + 1.3, compose_planar(b_pose, np.array([0.0, 0.15, turn * np.pi])))
     a.attach(hand, (tap - 0.35, tap), (tap + 0.2, tap + 0.5), 16 + shoulder, np.array([0.0, 0.05, -0.03]))
-    b.look((0.0, 0.01), (tap + 0.3, tap + 0.8), b.point(15) + 3.0 * np.array([fwd[0], 0.0, fwd[1]]))
     a.key(tap + 0.8, np.array([*behind[:2], yaw]))
-    a.key(tap + 1.6, compose_planar(np.array([*behind[:2], yaw]), np.array([0.0, -0.35, 0.0])))
+    a_back = compose_planar(np.array([*behind[:2], yaw]), np.array([0.0, -0.35, 0.0]))
+    a.key(tap + 1.6, a_back)
+    choreo.pace(a, tap + rng.uniform(2.6, 3.6), rng, b_pose[:2], (0.2, 0.4))
+    choreo.pace(b, tap + rng.uniform(2.0, 3.0), rng, a_back[:2], (0.15, 0.35))
+    b.look((0.0, 0.01), (tap + 0.3, tap + 0.8), b.point(15) + 3.0 * np.array([fwd[0], 0.0, fwd[1]]))
     choreo.beats(a, (hand,), tap + 2.0, min(tap + 5.0, times[-1] - 0.2), rng)
     return actors, {"hand": hand, "shoulder": shoulder, "speed": speed}
 
@@ -291,13 +308,16 @@ def give_take(rng, fps: float):
     meet = np.array([0.0, 0.5 * (a.shape.stand_height + b.shape.stand_height) + 0.05, 0.0])
     meet[[0, 2]] = 0.04 * (1.0 if hand_a == 0 else -1.0) * left
     give = arrive + 0.6
+    leaves = rng.random() < 0.6
+    if leaves:  # the giver walks off once the hand is free
+        choreo.walk_off(a, give + 1.1, rng, (1.0, 2.2), speed)
     a.reach(hand_a, (give - 0.6, give), (give + 0.5, give + 1.0), meet - 0.03 * np.array([fwd[0], 0, fwd[1]]))
     b.reach(hand_b, (give - 0.4, give + 0.1), (give + 0.5, give + 1.0), meet + 0.03 * np.array([fwd[0], 0, fwd[1]]))
     b.gesture(hand_b, (give + 0.5, give + 1.0), (times[-1] - 0.8, times[-1] - 0.2),
               np.array([-0.1 * (1.0 if hand_b == 0 else -1.0), -0.2, 0.3]) * b.shape.scale)
     b.look((give + 0.6, give + 1.0), (give + 2.0, give + 2.4),
            b.point(9) + 0.35 * np.array([fwd[0], 0.0, fwd[1]]) * -1.0 + np.array([0.0, -0.25, 0.0]))
-    return actors, {"give_hand": hand_a, "take_hand": hand_b, "speed": speed}
+    return actors, {"give_hand": hand_a, "take_hand": hand_b, "speed": speed, "leaves": leaves}
 
 
 def follow(rng, fps: float):

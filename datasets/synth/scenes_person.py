@@ -54,6 +54,8 @@ def handshake(rng, fps: float):
         for t, pose in ((0.0, starts[p]), (walk[0], starts[p]), (walk[1], stops[p]),
                         (release[1], stops[p]), (leave, backs[p])):
             actor.key(t, pose)
+    if times[-1] - leave > 1.5:  # one of them walks off
+        choreo.walk_off(actors[int(rng.integers(2))], leave + 0.2, rng, (1.0, 2.0), speed)
     height = 0.55 * (actors[0].shape.scale + actors[1].shape.scale)
     side = (1.0 if hand == 1 else -1.0) * 0.12
     meet = np.array([side * fwd[1], height, -side * fwd[0]]) + np.zeros((len(times), 3))
@@ -116,8 +118,12 @@ def wave_answer(rng, fps: float):
     b.key(turn, b_away)
     b.key(turn + 0.6, poses[1])
     speed = rng.uniform(1.0, 1.4)
-    stop = choreo.opposed(yaw, rng.uniform(1.0, 1.3))[1]
+    fwd, _ = choreo.facing_line(yaw)
+    meet_a = poses[0].copy()  # A comes part of the way
+    meet_a[:2] += rng.uniform(0.4, 1.0) * fwd
+    stop = np.array([*(meet_a[:2] + rng.uniform(1.0, 1.3) * fwd), poses[1][2]])
     arrive = choreo.walk(b, b_wave[1] + 0.3, poses[1], stop, speed)
+    choreo.walk(a, a_end + rng.uniform(0.3, 1.0), poses[0], meet_a, rng.uniform(0.8, 1.1))
     a_hand, b_hand = a.hand, b.hand
     choreo.wave(a, a_hand, t_wave, a_end, rng)
     choreo.wave(b, b_hand, *b_wave, rng)
@@ -203,7 +209,7 @@ def hug(rng, fps: float):
 
 def bow(rng, fps: float):
     """Stand facing each other and bow, one after the other or together, then part."""
-    # Longest: 1.5 + 0.8 + 1.6 + 1.0 + 0.7 + 1.6 + 0.2 + 2.5 = 9.9 s.
+    # 12 s: walk up (<= 3.6 s), bow (<= 5 s), walk off.
     gap = rng.uniform(1.4, 2.2)
     yaw = rng.uniform(-np.pi, np.pi)
     together = rng.random() < 0.4
@@ -211,22 +217,23 @@ def bow(rng, fps: float):
     t0 = rng.uniform(0.8, 1.5)
     depth = rng.uniform(0.5, 0.9)
     down, hold = rng.uniform(0.6, 0.8), rng.uniform(0.8, 1.6)
-    times = frame_times(t0 + 2 * (2 * down + hold) + 0.2 + 2.5, fps)
+    times = frame_times(12.0, fps)
     actors = pair(rng, times)
     poses = choreo.opposed(yaw, gap)
-    starts = []
+    arrive = 0.0
     for p, actor in enumerate(actors):
-        back = compose_planar(poses[p], np.array([0.0, -rng.uniform(1.0, 1.5), 0.0]))
-        start = compose_planar(back, np.array([0.0, 0.0, 0.0]))
-        starts.append(start)
+        start = compose_planar(poses[p], np.array([0.0, -rng.uniform(1.0, 1.5), 0.0]))
         actor.key(0.0, start)
-        actor.key(t0 - 0.2 if p else t0, start)
-        choreo.walk(actor, t0 + (0.0 if p else 0.2), start, poses[p], 1.0)
-    begin = t0 + 1.8
+        arrive = max(arrive, choreo.walk(actor, t0 + (0.0 if p else 0.2), start, poses[p], 1.0))
+    begin = arrive + 0.3
+    end = 0.0
     for p, actor in enumerate(actors):
         start = begin if together or p == first else begin + down + hold * 0.5
+        end = max(end, start + 2 * down + hold)
         actor.add("bend", (start, start + down), (start + down + hold, start + 2 * down + hold), depth)
         for h in (0, 1):
             actor.gesture(h, (start, start + down), (start + down + hold, start + 2 * down + hold),
                           np.array([(0.05 if h == 0 else -0.05), -0.45, 0.06]) * actor.shape.scale)
+    for actor in actors:  # and part
+        choreo.walk_off(actor, end + rng.uniform(0.3, 0.8), rng, (1.0, 2.0), 1.0)
     return actors, {"together": together, "first": first, "depth": depth}
