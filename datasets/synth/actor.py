@@ -38,7 +38,7 @@ def random_shape(rng: np.random.Generator) -> BodyShape:
 def random_style(rng: np.random.Generator) -> Style:
     """How one person moves; one in seven is left-handed."""
     u = rng.uniform
-    return Style(step_length=float(u(0.55, 0.72)), arm_swing=float(u(0.2, 0.45)),
+    return Style(step_length=float(u(0.55, 0.72)), arm_swing=float(u(0.3, 0.55)),
                  elbow_bend=float(u(0.2, 0.5)), arm_out=float(u(0.15, 0.35)),
                  knee_bend=float(u(0.005, 0.03)), sway=float(u(0.12, 0.28)),
                  posture=float(u(-0.05, 0.1)), wrist_flex=float(u(0.05, 0.3)),

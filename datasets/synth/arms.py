@@ -68,7 +68,7 @@ def relaxed_offsets(lengths: tuple[tuple[float, float], ...], style, toe_ahead: 
         step_length: the person's step length, metres.
         fps: frames per second.
     """
-    phase = gaussian_filter1d(np.clip(toe_ahead / (2.0 * step_length), -1.0, 1.0), 0.05 * fps,
+    phase = gaussian_filter1d(np.clip(toe_ahead / step_length, -1.0, 1.0), 0.05 * fps,
                               mode="nearest")
     out = []
     for hand in range(2):

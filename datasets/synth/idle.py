@@ -7,8 +7,8 @@ Rules (all drawn from the actor's generator; times on the actor's frame grid):
   where no look is scripted, glances elsewhere (Poisson, one per 3.5 s of unscripted time,
   0.6-1.6 s each, 0.5-1.2 rad to either side, slightly down or up);
 * **hands**: in standing runs of at least 2 s with both hands free, a sequence of relaxed
-  poses (``RELAXED_POSES``, the one-handed ones with the dominant hand; each 2-4 s, one in
-  five left hanging), eased in over 0.9 s and out over 0.8 s;
+  poses (``RELAXED_POSES``, the one-handed ones with the dominant hand; each 1.8-3 s, one in
+  ten left hanging), eased in over 0.9 s and out over 0.8 s;
 * **weight shifts**: in standing runs of at least 1.5 s the pelvis shifts from foot to foot
   (keys every 0.9-2.0 s, up to 3 cm to either side, cruise-eased);
 * **small steps and a resting leg**: in standing runs of at least 1.5 s without contact, an
@@ -95,10 +95,10 @@ def relaxed_hands(actor) -> None:
     for a, b in runs(standing(actor) & actor.free(), int(2.0 * actor.fps)):
         t, end = _t(actor, a) + rng.uniform(0.0, 0.3), _t(actor, b - 1) - rng.uniform(0.0, 0.3)
         while end - t >= 1.8:
-            stop = min(end, t + rng.uniform(2.0, 4.0))
+            stop = min(end, t + rng.uniform(1.8, 3.0))
             if end - stop < 1.8:
                 stop = end
-            if rng.random() < 0.8:
+            if rng.random() < 0.9:
                 name = RELAXED_POSES[rng.integers(len(RELAXED_POSES))]
                 hands = (actor.hand,) if name in ("chin", "scratch") else (0, 1)
                 for hand in hands:
