@@ -77,8 +77,8 @@ def pass_by(rng, fps: float):
     times = frame_times(walk[1] + 1.0, fps)
     actors = pair(rng, times)
     fwd, left = choreo.facing_line(yaw)
-    passing = "left" if rng.random() < 0.5 else "right"
-    sign_side = 1.0 if passing == "right" else -1.0
+    keep = "left" if rng.random() < 0.5 else "right"  # the side of the way each walks on
+    sign_side = 1.0 if keep == "left" else -1.0       # person 0's offset towards its own left
     for p, actor in enumerate(actors):
         sign = 1.0 if p == 0 else -1.0
         offset = sign * sign_side * side * left
@@ -95,7 +95,7 @@ def pass_by(rng, fps: float):
         choreo.wave(actors[greeter], actors[greeter].hand, mid - 1.3, mid + 0.2, rng)
     else:
         choreo.nod(actors[greeter], mid - 1.0, mid + 0.1, actors[1 - greeter].head(), 1)
-    return actors, {"speed": speed, "passing": passing, "greeting": greeting, "greeter": greeter}
+    return actors, {"speed": speed, "keep": keep, "greeting": greeting, "greeter": greeter}
 
 
 def wave_answer(rng, fps: float):

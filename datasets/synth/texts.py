@@ -80,7 +80,7 @@ def _person_fields(scene: str, p: dict) -> dict:
     for key in ("talker", "first", "greeter"):
         if key in p:
             f[key], f[key + "_other"] = WHO[p[key]], OTHER[p[key]]
-    for key in ("turn", "direction", "passing", "side"):
+    for key in ("turn", "direction", "side"):
         if key in p:
             f[key] = p[key]
     if "clockwise" in p:
@@ -92,8 +92,9 @@ def _person_fields(scene: str, p: dict) -> dict:
 
 def _extra_fields(scene: str, p: dict) -> dict:
     """Scene-specific phrases (what was drawn, in words)."""
-    if scene == "pass_by":
-        return {"greeting": p["greeting"]}
+    if scene == "pass_by":  # keeping to the left, they pass right shoulder to right shoulder
+        return {"greeting": p["greeting"], "keep": p["keep"],
+                "shoulder": "right" if p["keep"] == "left" else "left"}
     if scene == "high_five":
         return {"five": "a double high five" if p["double"] else "a high five",
                 "hands_phrase": "both hands" if p["double"] else f"the {HANDS[p['hand']]} hand",
@@ -143,10 +144,10 @@ _PERSON_TEMPLATES: dict[str, tuple[str, ...]] = {
         "two people shake hands using the {hand} hand, then move apart",
         "after walking towards each other {speed}, two people shake hands"),
     "pass_by": (
-        "two people walk past each other, keeping to the {passing}",
+        "two people walk past each other, each keeping to the {keep}",
         "two persons pass by each other {speed}; {greeter} {greeting} on the way",
         "walking in opposite directions, the two cross paths and {greeter} {greeting} at {greeter_other}",
-        "two people walk {speed} in opposite directions and pass on the {passing}",
+        "two people walk {speed} in opposite directions and pass {shoulder} shoulder to {shoulder} shoulder",
         "{greeter} {greeting} while passing {greeter_other}"),
     "wave_answer": (
         "one person waves with the {wave_hand} hand and the other waves back with the {answer_hand} hand",

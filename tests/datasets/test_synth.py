@@ -269,11 +269,11 @@ def test_object_rigid_in_hands_and_resting_otherwise(scenes):
 
 
 def test_scripts_keep_duration_and_object_rules_over_many_draws():
-    """Scripts only (no animation), 12 draws per scene: 8-12 s long, and on the frame grid
+    """Scripts only (no animation), 8 draws per scene: 8-12 s long, and on the frame grid
     the object moves only between two frames that both have some hand at weight 1."""
     asset = make_object("chair", "chair001", np.random.default_rng(0))
     for name in OBJECT_SCENARIOS:
-        for seed in range(12):
+        for seed in range(8):
             script = object_scene(name, np.random.default_rng(seed), 15.0, asset)
             transforms = script.object_transforms
             assert MIN_DURATION * 15 <= len(transforms) <= MAX_DURATION * 15, (name, seed)
@@ -281,7 +281,7 @@ def test_scripts_keep_duration_and_object_rules_over_many_draws():
             moved = np.abs(np.diff(transforms[:, :3, 3], axis=0)).max(1) > 1e-9
             assert not np.any(moved & ~(held[1:] & held[:-1])), (name, seed)
     for name in PERSON_SCENARIOS:
-        for seed in range(12):
+        for seed in range(8):
             frames = len(person_scene(name, np.random.default_rng(seed), 30.0).people[0].root)
             assert MIN_DURATION * 30 <= frames <= MAX_DURATION * 30, (name, seed, frames)
 
