@@ -47,8 +47,12 @@ FEET: tuple[int, int] = (10, 11)
 HIPS: tuple[int, int] = (1, 2)
 SHOULDERS: tuple[int, int] = (16, 17)
 END_EFFECTORS: tuple[int, ...] = (20, 21, 10, 11, 15)
-# Joints whose 2D trajectories are drawn by default: end-effectors plus the pelvis.
-TRAJECTORY_JOINTS: tuple[int, ...] = (0, 20, 21, 10, 11, 15)
+# Joints whose 2D trajectories are drawn by default (Supp. S4.1 step 4, "end-effectors (hands,
+# feet, head) and selected mid-body joints"): the pelvis, the end-effectors, then the elbows
+# (mid-body joints that show how the arms bend when reaching, lifting or passing). The one
+# list of trajectory joints: the storyboard config draws a subset of it, and the training
+# loader maps trajectories into slots in this order.
+TRAJECTORY_JOINTS: tuple[int, ...] = (0, 20, 21, 10, 11, 15, 18, 19)
 # Cross protocol (Supp. S4.5): pelvis, left foot, right foot, head, left wrist, right wrist.
 CROSS_PROTOCOL_JOINTS: tuple[int, ...] = (0, 10, 11, 15, 20, 21)
 # Bones whose mean length defines s_3D (Supp. S2.5.1): limbs and spine, stable under pose.

@@ -71,7 +71,8 @@ def test_aligner_shapes_and_masks():
         assert s2[y].shape == s3[y].shape == (3, 8)
         torch.testing.assert_close(s2[y].norm(dim=-1), torch.ones(3))
     assert s2["kf_3d"].shape == batch["kf_3d"].shape == (3, 3, 2, 22, 3)
-    assert s2["tr_3d"].shape == batch["tr_3d"].shape == (3, 12, 8, 3)
+    slots = 2 * len(TRAJECTORY_JOINTS)  # (human, trajectory joint) slots
+    assert s2["tr_3d"].shape == batch["tr_3d"].shape == (3, slots, 8, 3)
     f = model.project_latent(torch.randn(3, 4, 3, 4), torch.tensor([[True, True, False]] * 3))
     assert f.shape == (3, 8)
     assert all(m.all() for m in condition_masks(batch).values())
