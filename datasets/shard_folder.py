@@ -48,8 +48,19 @@ SHARD_TEMPLATE = "data/{split}/shard-{index:05d}.parquet"
 # Format version per folder kind; bump on any schema change and add a migration note here.
 # Not a bump: tensor-column items became non-null (list<float not null>) within 1.0; files
 # of either form read identically with this code and with the code before the change.
-FORMAT_VERSIONS: dict[str, str] = {"motion": "1.0", "storyboard": "1.0", "generated": "1.0"}
+# storyboard 2.0 (issue 13): traj_clean_frames are fractional frames (float32, was int32) of
+# arc-length resampled vertices, traj_points_3d is the smoothed 3D path whose projection is
+# traj_clean, the new column stroke_sources maps stroke vertices to clean ones, and the
+# default trajectory joints include the elbows; 1.0 folders must be regenerated from their
+# motion folder.
+FORMAT_VERSIONS: dict[str, str] = {"motion": "1.0", "storyboard": "2.0", "generated": "1.0"}
 UPGRADE_HINT = "re-run the stage that wrote it with this version of sketch2colab"
+# The command that regenerates a folder of each kind (named in format-version errors).
+REGENERATE_COMMANDS: dict[str, str] = {
+    "motion": "s2c ingest --source core4d|interhuman --root RAW_DIR --out NEW_DIR",
+    "storyboard": "s2c storyboard --motion MOTION_DIR --out NEW_DIR",
+    "generated": "s2c sample --checkpoint RUN --storyboard SB_DIR --out NEW_DIR",
+}
 
 
 
@@ -152,7 +163,7 @@ def read_info(folder: Path, kind: str | tuple[str, ...]) -> FolderInfo:
     if info.format_version != expected:
         raise FormatVersionError(
             f"{folder}: {info.kind} shards of format version {info.format_version}, this "
-            f"sketch2colab reads {expected}; {UPGRADE_HINT}")
+            f"sketch2colab reads {expected}; {UPGRADE_HINT}: {REGENERATE_COMMANDS[info.kind]}")
     return info
 
 

@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--only", metavar="CLIP_ID", help="regenerate this clip of SB_DIR from its stored seed")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="global seed; clip seeds derive from it (default 0)")
     p.add_argument("--config", metavar="CFG.toml", help="storyboard config (sections camera, "
-                   "keyframes, trajectories, perturb, silhouettes)")
+                   "events, keyframes, trajectories, perturb, silhouettes)")
     p.add_argument("--set", action="append", default=[], metavar="key=value",
                    help="override a config value, e.g. --set perturb.jitter_px=[1,3] (repeatable)")
     p.set_defaults(func=run, storyboard_action=None)

@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from sketch2colab.storyboard.types import Camera
 
 _MIN_DEPTH = 1e-6
+_SCORE_STRIDE = 4  # frames between those whose extent scores a candidate view
 _UP = np.array([0.0, 1.0, 0.0])
 
 
@@ -103,15 +104,18 @@ class CameraConfig:
         distance_factor: camera distance from the clip's centre, in bounding-sphere radii.
         fill: fraction of the canvas the projected clip spans along its longer side.
         min_radius: floor on the bounding-sphere radius, metres (static single joints).
+        views: candidate viewpoints drawn from the ranges above; the one whose keyframe
+            figures come out largest is kept (1: the first draw).
     """
 
     model: str = "perspective"
     canvas_size: int = 512
     elevation_deg: tuple[float, float] = (15.0, 30.0)
-    azimuth_offset_deg: tuple[float, float] = (30.0, 45.0)
+    azimuth_offset_deg: tuple[float, float] = (20.0, 60.0)
     distance_factor: float = 3.0
-    fill: float = 0.85
+    fill: float = 0.9
     min_radius: float = 0.5
+    views: int = 6
 
     def __post_init__(self) -> None:
         if self.model not in PROJECTIONS:
@@ -130,6 +134,8 @@ class CameraConfig:
             raise ConfigError(f"camera.fill must be in (0, 1], got {self.fill}")
         if not self.min_radius > 0.0:
             raise ConfigError(f"camera.min_radius must be > 0, got {self.min_radius}")
+        if not (isinstance(self.views, int) and 1 <= self.views <= 64):
+            raise ConfigError(f"camera.views must be an int in [1, 64], got {self.views!r}")
 
 
 def float_range(config: object, name: str) -> tuple[float, float]:
@@ -174,58 +180,105 @@ def pair_facing(positions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b of two 3-vectors (``np.cross`` costs ten times more on single vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    """a × b over the last axis (``np.cross`` costs ten times more on a few vectors)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], -1)
 
 
 def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """OpenCV world_to_camera (4, 4) for a camera at ``eye`` looking at ``target`` (Y up)."""
-    forward = (target - eye) / np.linalg.norm(target - eye)
-    right = _cross(forward, _UP)
-    right /= np.linalg.norm(right)
+    """OpenCV world_to_camera (..., 4, 4) for cameras at ``eye`` (..., 3) looking at ``target``
+    (3,) (Y up)."""
+    forward = target - eye
+    forward = forward / np.sqrt((forward * forward).sum(-1, keepdims=True))
+    right = _cross(forward, np.broadcast_to(_UP, forward.shape))
+    right = right / np.sqrt((right * right).sum(-1, keepdims=True))
     down = _cross(forward, right)
-    rot = np.stack([right, down, forward])                              # rows: camera axes
-    extrinsics = np.eye(4)
-    extrinsics[:3, :3] = rot
-    extrinsics[:3, 3] = -rot @ eye
+    rot = np.stack([right, down, forward], -2)                          # rows: camera axes
+    extrinsics = np.zeros((*np.shape(eye)[:-1], 4, 4))
+    extrinsics[..., :3, :3] = rot
+    extrinsics[..., :3, 3] = -(rot @ eye[..., None])[..., 0]
+    extrinsics[..., 3, 3] = 1.0
     return extrinsics
 
 
-def fit_camera_to_clip(clip: MotionClip, config: CameraConfig, rng: np.random.Generator) -> Camera:
-    """Fit the clip's fixed sketch camera so the pair (and objects) fill the canvas.
+def _view_directions(facing: np.ndarray, config: CameraConfig, rng: np.random.Generator) -> np.ndarray:
+    """(V, 3) unit directions from the clip's centre to the candidate cameras: elevation and
+    signed azimuth offset from :func:`pair_facing` drawn from the config's ranges."""
+    elevation = np.deg2rad(rng.uniform(*config.elevation_deg, config.views))
+    offset = rng.uniform(-1.0, 1.0, config.views)
+    lo, hi = np.deg2rad(config.azimuth_offset_deg)
+    azimuth = np.arctan2(facing[0], facing[1]) + np.sign(offset) * (lo + np.abs(offset) * (hi - lo))
+    return np.stack([np.cos(elevation) * np.sin(azimuth), np.sin(elevation),
+                     np.cos(elevation) * np.cos(azimuth)], -1)
 
-    Elevation and azimuth offset are drawn from ``config``'s ranges relative to
-    :func:`pair_facing`; the camera sits ``distance_factor`` bounding-sphere radii from the
-    centre of the clip's bounding box, looking at it. The focal length (perspective) or the
-    pixels-per-metre (orthographic) and the principal point are then set so the projected
-    joints and anchors of every frame span ``fill`` of the canvas, centred.
+
+def _image_plane(rotations: np.ndarray, translations: np.ndarray, points: np.ndarray,
+                 model: str) -> np.ndarray:
+    """Normalised image-plane coordinates (V, 2, P) of world points (3, P) in V cameras."""
+    # One (3V, 3) @ (3, P) BLAS product: numpy's batched matmul of small matrices is slower.
+    cam = rotations.reshape(-1, 3) @ points + translations.reshape(-1, 1)      # (3V, P)
+    cam = cam.reshape(len(rotations), 3, -1)                                   # (V, 3, P)
+    return cam[:, :2] if model == "orthographic" else cam[:, :2] / np.maximum(cam[:, 2:], _MIN_DEPTH)
+
+
+def fit_camera_to_clip(clip: MotionClip, config: CameraConfig, rng: np.random.Generator,
+                       keyframes: np.ndarray | None = None) -> Camera:
+    """Fit the clip's one fixed sketch camera so the pair (and objects) fill the canvas.
+
+    ``config.views`` candidate viewpoints are drawn (elevation and azimuth offset from the
+    config's ranges, relative to :func:`pair_facing`); each sits ``distance_factor``
+    bounding-sphere radii from the centre of the clip's bounding box, looking at it, with the
+    focal length (perspective) or pixels-per-metre (orthographic) and principal point set so
+    the projected joints and anchors of every frame span ``fill`` of the canvas, centred. The
+    candidate kept is the one whose figures read best in the panels: the largest mean, over
+    keyframes, of the panel's smallest figure height (its vertical image extent).
 
     Args:
         clip: the motion clip (all frames of all humans and object anchors are framed).
         config: camera parameters.
-        rng: draws 3 numbers (side coin, elevation, azimuth offset with its sign).
+        rng: draws 1 + 2 · views numbers (side coin, then elevations, then azimuth offsets).
+        keyframes: (K,) frames whose figures are measured (default: every frame).
     """
     from sketch2colab.storyboard.types import Camera  # types imports this module
 
-    points = np.concatenate([clip.positions.reshape(-1, 3), clip.object_anchors.reshape(-1, 3)])
-    points = np.ascontiguousarray(points.T, np.float64)                  # (3, P): fast reductions
-    facing = pair_facing(clip.positions, rng)
-    elevation = np.deg2rad(rng.uniform(*config.elevation_deg))
-    offset = rng.uniform(-1.0, 1.0)
-    lo, hi = np.deg2rad(config.azimuth_offset_deg)
-    azimuth = np.arctan2(facing[0], facing[1]) + np.sign(offset) * (lo + abs(offset) * (hi - lo))
+    points = _framed_points(clip, 1)                                       # (3, P)
+    directions = _view_directions(pair_facing(clip.positions, rng), config, rng)  # (V, 3)
     centre = (points.min(1) + points.max(1)) / 2.0
     offsets = points - centre[:, None]
     radius = max(float(np.sqrt(np.einsum("ip,ip->p", offsets, offsets).max())), config.min_radius)
-    direction = np.array([np.cos(elevation) * np.sin(azimuth), np.sin(elevation),
-                          np.cos(elevation) * np.cos(azimuth)])
-    extrinsics = look_at(centre + config.distance_factor * radius * direction, centre)
-    cam = extrinsics[:3, :3] @ points + extrinsics[:3, 3:]              # (3, P)
-    plane = cam[:2] if config.model == "orthographic" else cam[:2] / cam[2:]
+    extrinsics = look_at(centre + config.distance_factor * radius * directions, centre)  # (V, 4, 4)
+    best = _best_view(clip, extrinsics, config, keyframes) if len(directions) > 1 else 0
+    plane = _image_plane(extrinsics[best:best + 1, :3, :3], extrinsics[best:best + 1, :3, 3],
+                         points, config.model)[0]                           # (2, P)
     low, high = plane.min(1), plane.max(1)
     size = config.canvas_size
     scale = config.fill * size / max(float((high - low).max()), 1e-9)
     centre_px = size / 2.0 - scale * (low + high) / 2.0
     intrinsics = np.array([[scale, 0.0, centre_px[0]], [0.0, scale, centre_px[1]], [0.0, 0.0, 1.0]])
-    return Camera(intrinsics=intrinsics, world_to_camera=extrinsics, width=size, height=size,
+    return Camera(intrinsics=intrinsics, world_to_camera=extrinsics[best], width=size, height=size,
                   model=config.model)
+
+
+def _framed_points(clip: MotionClip, stride: int) -> np.ndarray:
+    """(3, P) float64 joints and anchors of every ``stride``-th frame (coordinates as rows:
+    numpy reduces contiguous rows much faster)."""
+    points = np.concatenate([clip.positions[:, ::stride].reshape(-1, 3),
+                             clip.object_anchors[:, ::stride].reshape(-1, 3)])
+    return np.ascontiguousarray(points.T, np.float64)
+
+
+def _best_view(clip: MotionClip, extrinsics: np.ndarray, config: CameraConfig,
+               keyframes: np.ndarray | None) -> int:
+    """Index of the candidate (extrinsics (V, 4, 4)) with the largest mean, over keyframes, of
+    the smallest figure height once framed (framing scored on every 4th frame: the choice,
+    not the final framing, rests on it)."""
+    rot, trans = extrinsics[:, :3, :3], extrinsics[:, :3, 3]
+    plane = _image_plane(rot, trans, _framed_points(clip, _SCORE_STRIDE), config.model)  # (V, 2, P)
+    scale = 1.0 / np.maximum((plane.max(2) - plane.min(2)).max(1), 1e-9)     # (V,) per plane unit
+    frames = np.arange(clip.num_frames) if keyframes is None else np.asarray(keyframes)
+    figures = np.ascontiguousarray(clip.positions[:, frames].reshape(-1, 3).T, np.float64)
+    y = _image_plane(rot, trans, figures, config.model)[:, 1]
+    y = y.reshape(len(extrinsics), clip.num_humans, len(frames), -1)         # (V, H, K, 22)
+    heights = (y.max(-1) - y.min(-1)) * scale[:, None, None]                # (V, H, K)
+    return int(np.argmax(heights.min(1).mean(1)))

@@ -255,7 +255,8 @@ def _replace_trajectories(sb: Storyboard, frames: Sequence[SketchFrame]) -> tupl
     for i, strokes in drawn.items():
         arrows = [s.arrow for s in strokes if s.arrow is not None]
         trajs[i] = dataclasses.replace(trajs[i], strokes=tuple(s.points for s in strokes),
-                                       arrow=arrows[0] if arrows else trajs[i].arrow)
+                                       arrow=arrows[0] if arrows else trajs[i].arrow,
+                                       stroke_sources=())
     return tuple(trajs)
 
 

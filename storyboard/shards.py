@@ -72,11 +72,13 @@ STORYBOARD_SCHEMA = pa.schema([
     tensor_field("traj_arrow", "(T, 2, 2)", _PX, _IMAGE, "[tail, head] of the direction arrow"),
     tensor_field("traj_clean_lengths", "(T,)", "", "", "vertices per clean polyline", _I32),
     tensor_field("traj_clean", "(L, 2)", _PX, _IMAGE, "clean polylines, concatenated"),
-    tensor_field("traj_clean_frames", "(L,)", "frames", "0-based", "frame of each clean vertex", _I32),
-    tensor_field("traj_points_3d", "(L, 3)", "metres", "world (Y up)", "3D joint path T_3D"),
+    tensor_field("traj_clean_frames", "(L,)", "frames", "0-based", "fractional frame of each clean vertex"),
+    tensor_field("traj_points_3d", "(L, 3)", "metres", "world (Y up)", "smoothed 3D joint path T_3D at traj_clean_frames"),
     tensor_field("traj_stroke_counts", "(T,)", "", "", "stroke segments per trajectory", _I32),
     tensor_field("stroke_lengths", "(S,)", "", "", "vertices per stroke segment", _I32),
     tensor_field("stroke_points", "(P, 2)", _PX, _IMAGE, "perturbed strokes, concatenated"),
+    tensor_field("stroke_sources", "(P,)", "", "", "index into its trajectory's clean polyline "
+                 "of the vertex each stroke vertex was drawn from; -1: unknown (hand-drawn)", _I32),
     pa.field("silhouette_height", _I32, nullable=False, metadata={"unit": _PX}),
     pa.field("silhouette_width", _I32, nullable=False, metadata={"unit": _PX}),
     pa.field("silhouettes_png", pa.list_(pa.binary()), nullable=False,
@@ -104,9 +106,17 @@ def decode_png(data: bytes, where: str) -> np.ndarray:
     return img
 
 
+def _sources(traj: Trajectory) -> list[np.ndarray]:
+    """Per stroke, the clean-vertex index of each vertex (-1 where not known)."""
+    if len(traj.stroke_sources) == len(traj.strokes):
+        return [np.asarray(s).reshape(-1) for s in traj.stroke_sources]
+    return [np.full(len(s), -1) for s in traj.strokes]
+
+
 def _trajectory_arrays(trajs: Sequence[Trajectory]) -> dict[str, np.ndarray]:
     """Flatten one storyboard's trajectories into the ragged columns' per-row arrays."""
     strokes = [s for t in trajs for s in t.strokes]
+    sources = [s for t in trajs for s in _sources(t)]
     cat = lambda parts, width: (np.concatenate([np.reshape(p, (-1, width)) for p in parts])
                                 if parts else np.zeros((0, width)))
     return {
@@ -122,6 +132,7 @@ def _trajectory_arrays(trajs: Sequence[Trajectory]) -> dict[str, np.ndarray]:
         "traj_stroke_counts": np.array([len(t.strokes) for t in trajs]),
         "stroke_lengths": np.array([len(s) for s in strokes]),
         "stroke_points": cat(strokes, 2),
+        "stroke_sources": np.concatenate(sources) if sources else np.zeros(0),
     }
 
 
@@ -212,12 +223,15 @@ def _row_trajectories(arr: dict[str, np.ndarray]) -> tuple[Trajectory, ...]:
     frames = _split_rows(arr["traj_clean_frames"], arr["traj_clean_lengths"])
     points = _split_rows(arr["traj_points_3d"], arr["traj_clean_lengths"])
     strokes = _split_rows(arr["stroke_points"], arr["stroke_lengths"])
+    sources = _split_rows(arr["stroke_sources"], arr["stroke_lengths"])
     bounds = np.concatenate([[0], np.cumsum(arr["traj_stroke_counts"])])
+    known = lambda parts: tuple(parts) if all((p >= 0).all() for p in parts) else ()
     return tuple(
         Trajectory(human=int(arr["traj_human"][t]), joint=int(arr["traj_joint"][t]),
                    active_interval=(int(arr["traj_interval"][t, 0]), int(arr["traj_interval"][t, 1])),
                    strokes=tuple(strokes[bounds[t]:bounds[t + 1]]), clean=clean[t],
-                   clean_frames=frames[t].astype(np.int64), points_3d=points[t], arrow=arr["traj_arrow"][t])
+                   clean_frames=frames[t], points_3d=points[t], arrow=arr["traj_arrow"][t],
+                   stroke_sources=known(sources[bounds[t]:bounds[t + 1]]))
         for t in range(len(arr["traj_human"])))
 
 
@@ -244,6 +258,7 @@ def _row_shapes(table: pa.Table) -> dict[str, list[tuple[int, ...]]]:
         "traj_points_3d": [(int(x.sum()), 3) for x in lengths],
         "stroke_lengths": [(int(c.sum()),) for c in counts],
         "stroke_points": [(int(x.sum()), 2) for x in stroke_len],
+        "stroke_sources": [(int(x.sum()),) for x in stroke_len],
     }
     return shapes
 

@@ -5,13 +5,15 @@
 fixed order, so the same inputs give bit-identical storyboards (the caller derives the seed
 with ``shard_folder.clip_seed(global_seed, clip_id)`` and stores it).
 
-Steps (numbered as in Supp. S4.1):
+Steps (numbered as in Supp. S4.1; step 2 runs first, as it needs no camera and the camera
+frames the keyframes' figures):
 
-1. camera: :func:`camera.fit_camera_to_clip`;
-2. keyframes: events (:func:`keyframes.detect_events`), K locations
+2. keyframes: events (:func:`events.detect_events`), K locations
    (:func:`keyframes.select_keyframes`), frames ν(k) − 1 (Eq. S1);
+1. camera: :func:`camera.fit_camera_to_clip`;
 3. keyposes: exact projections, visibility, dislocated copies (:mod:`.perturb`);
-4. trajectories: smoothed, subsampled polylines over active intervals (:mod:`.trajectories`);
+4. trajectories: smoothed 3D tracks, projected, resampled by arc length over active
+   intervals (:mod:`.trajectories`);
 5. perturbations: jitter, Perlin normal noise, thinning, breaks, arrows (:mod:`.perturb`);
 6. silhouettes: per object and keyframe (:mod:`.silhouettes`);
 7. scales s_2D, s_3D and the 3D targets (:mod:`.scales`).
@@ -31,13 +33,14 @@ from sketch2colab.datasets.motion import MotionClip, ObjectAsset
 from scipy.spatial.transform import Rotation
 from sketch2colab.storyboard import scales
 from sketch2colab.storyboard.camera import CameraConfig, fit_camera_to_clip
-from sketch2colab.storyboard.keyframes import (KeyframeConfig, detect_events,
-                                               frames_to_locations, nu, select_keyframes)
+from sketch2colab.storyboard.events import EventConfig, detect_events
+from sketch2colab.storyboard.keyframes import (KeyframeConfig, frames_to_locations, nu,
+                                               select_keyframes)
 from sketch2colab.storyboard.perturb import PerturbConfig, dislocate_keyposes, perturb_polylines
 from sketch2colab.storyboard.silhouettes import (SilhouetteConfig, SilhouetteMesh, clip_meshes,
                                                  object_silhouettes)
 from sketch2colab.storyboard.trajectories import (TrajectoryConfig, active_intervals,
-                                                  smooth_tracks, subsample_frames)
+                                                  arc_length_frames, sample_tracks, smooth_tracks)
 from sketch2colab.storyboard.types import Camera, Storyboard, Trajectory
 
 
@@ -50,6 +53,7 @@ class StoryboardConfig:
     """
 
     camera: CameraConfig = field(default_factory=CameraConfig)
+    events: EventConfig = field(default_factory=EventConfig)
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     trajectories: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     perturb: PerturbConfig = field(default_factory=PerturbConfig)
@@ -90,7 +94,7 @@ class StoryboardConfig:
                        for f in dataclasses.fields(getattr(self, name))} for name in _SECTIONS}
 
 
-_SECTIONS = {"camera": CameraConfig, "keyframes": KeyframeConfig, "trajectories": TrajectoryConfig,
+_SECTIONS = {"camera": CameraConfig, "events": EventConfig, "keyframes": KeyframeConfig, "trajectories": TrajectoryConfig,
              "perturb": PerturbConfig, "silhouettes": SilhouetteConfig}
 
 
@@ -127,30 +131,39 @@ def _check_objects(clip: MotionClip, objects: Mapping[str, ObjectAsset]) -> None
 
 def _keyposes(clip: MotionClip, camera: Camera, frames: np.ndarray, config: StoryboardConfig,
               rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-    """Step 3: (clean, perturbed, visibility, 3D) keyposes, (K, H, 22, ·), and all (H, N, 22, 2)
-    projections (reused by step 4)."""
-    uv = camera.project(clip.positions)                                          # (H, N, 22, 2)
-    depth = camera.depth(clip.positions[:, frames])                              # (H, K, 22)
-    clean = uv[:, frames].transpose(1, 0, 2, 3)                                  # (K, H, 22, 2)
+    """Step 3: (clean, perturbed, visibility, 3D) keyposes, (K, H, 22, ·)."""
+    keyed = clip.positions[:, frames]                                            # (H, K, 22, 3)
+    depth = camera.depth(keyed)                                                  # (H, K, 22)
+    clean = camera.project(keyed).transpose(1, 0, 2, 3)                          # (K, H, 22, 2)
     visible = ((depth.transpose(1, 0, 2) > 0) & (clean >= 0).all(-1)
                & (clean[..., 0] < camera.width) & (clean[..., 1] < camera.height))
-    drawn = dislocate_keyposes(clean, camera.height, config.perturb, rng)
-    keyposes_3d = clip.positions[:, frames].transpose(1, 0, 2, 3).astype(np.float32)
-    return clean.astype(np.float32), drawn, visible, keyposes_3d, uv
+    drawn = dislocate_keyposes(clean, config.perturb, rng)
+    keyposes_3d = keyed.transpose(1, 0, 2, 3).astype(np.float32)
+    return clean.astype(np.float32), drawn, visible, keyposes_3d
 
 
-def _clean_trajectories(clip: MotionClip, uv: np.ndarray, config: TrajectoryConfig) -> list[tuple]:
-    """Step 4: (human, joint, interval, clean (L, 2), frames (L,), points_3d (L, 3)) per track."""
+def _clean_trajectories(clip: MotionClip, camera: Camera, config: TrajectoryConfig) -> list[tuple]:
+    """Step 4: (human, joint, interval, clean (L, 2), frames (L,), points_3d (L, 3)) per track.
+
+    One smoothed 3D curve per track gives both targets: ``points_3d`` samples it and the
+    clean polyline is its projection, so the two agree vertex by vertex.
+    """
     joints = list(config.joints)
-    tracks = smooth_tracks(uv[:, :, joints].transpose(0, 2, 1, 3), config)      # (H, J_t, N, 2)
-    flat = tracks.reshape(-1, *tracks.shape[2:])                                 # (H·J_t, N, 2)
-    intervals = active_intervals(flat, config)
+    tracks = smooth_tracks(clip.positions[:, :, joints].transpose(0, 2, 1, 3), config)  # (H, J_t, N, 3)
+    flat = tracks.reshape(-1, *tracks.shape[2:])                                 # (H·J_t, N, 3)
+    uv = camera.project(flat)                                                    # (H·J_t, N, 2)
+    spacing = config.spacing_fraction * max(camera.width, camera.height)
+    intervals = active_intervals(uv, config)
+    frames, counts = arc_length_frames(uv, intervals, spacing)                  # (L,), (T,)
+    points = sample_tracks(flat, np.repeat(np.arange(len(flat)), counts), frames)  # (L, 3)
+    clean = camera.project(points).astype(np.float32)                            # (L, 2)
+    frames, points = frames.astype(np.float32), points.astype(np.float32)
+    bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
     out = []
-    for t, (beg, end) in enumerate(intervals):
+    for t, (beg, end) in enumerate(intervals.tolist()):
         h, j = divmod(t, len(joints))
-        frames = subsample_frames((beg, end), config.stride)
-        out.append((h, joints[j], (int(beg), int(end)), flat[t, frames].astype(np.float32),
-                    frames, clip.positions[h, frames, joints[j]].astype(np.float32)))
+        a, b = bounds[t], bounds[t + 1]
+        out.append((h, joints[j], (beg, end), clean[a:b], frames[a:b], points[a:b]))
     return out
 
 
@@ -185,23 +198,24 @@ def synthesize_storyboard(clip: MotionClip, objects: Mapping[str, ObjectAsset],
     _check_objects(clip, objects)
     clock = _StepClock(timings)
     rng = np.random.default_rng(seed)
-    camera = fit_camera_to_clip(clip, config.camera, rng)
-    clock("camera")
     meshes = clip_meshes(clip.object_names, objects, decimated, config.silhouettes.max_faces)
     rotations = _object_rotations(clip.object_poses)                              # (O, N, 3, 3)
     boxes = np.array([[m.vertices.min(0), m.vertices.max(0)] for m in meshes]).reshape(-1, 2, 3)
-    events = detect_events(clip.positions, clip.fps, config.keyframes, rotations,
+    events = detect_events(clip.positions, clip.fps, config.events, rotations,
                            clip.object_poses[..., :3], clip.object_anchors, boxes)
-    frames = select_keyframes(events, clip.num_frames, config.keyframes)
+    frames = select_keyframes(events, clip.num_frames, config.keyframes, rng)
     locations = frames_to_locations(frames, clip.num_frames)
     clock("keyframes")
-    clean, drawn, visible, keyposes_3d, uv = _keyposes(clip, camera, frames, config, rng)
+    camera = fit_camera_to_clip(clip, config.camera, rng, frames)
+    clock("camera")
+    clean, drawn, visible, keyposes_3d = _keyposes(clip, camera, frames, config, rng)
     clock("keyposes")
-    tracks = _clean_trajectories(clip, uv, config.trajectories)
+    tracks = _clean_trajectories(clip, camera, config.trajectories)
     clock("trajectories")
     drawn_tracks = perturb_polylines([t[3] for t in tracks], config.perturb, rng)
-    trajectories = [Trajectory(human, joint, interval, strokes, polyline, poly_frames, points_3d, arrow)
-                    for (human, joint, interval, polyline, poly_frames, points_3d), (strokes, arrow)
+    trajectories = [Trajectory(human, joint, interval, strokes, polyline, poly_frames, points_3d,
+                               arrow, sources)
+                    for (human, joint, interval, polyline, poly_frames, points_3d), (strokes, sources, arrow)
                     in zip(tracks, drawn_tracks)]
     clock("perturbations")
     silhouettes = _silhouettes(clip, meshes, rotations, frames, camera, config.silhouettes)

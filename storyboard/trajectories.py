@@ -1,10 +1,17 @@
-"""Clean 2D joint trajectories T_2D^(h,j) (Supp. S4.1 step 4).
+"""Clean 2D joint trajectories T_2D^(h,j) and their 3D targets T_3D (Supp. S4.1 step 4).
 
-Each trajectory joint's projected track is smoothed over the whole clip with scipy's
-Savitzky–Golay filter (one batched call for every human and joint, so interval ends see no
-filter edge effects), its active interval [n_beg, n_end] is where the joint actually moves
-(the static head and tail of the track, by 2D arc length, are trimmed), and the polyline is
-the smoothed track subsampled every ``stride`` frames over that interval (last frame kept).
+"We connect projected joint locations over the clip with 2D polylines, subsampled and
+smoothed". Here the 3D track of each trajectory joint is smoothed over the whole clip with
+scipy's Savitzky–Golay filter (one batched call for every human and joint, so interval ends
+see no filter edge effects) and projected; the active interval [n_beg, n_end] is where the
+projected joint actually moves (the static head and tail of the track, by 2D arc length, are
+trimmed); the polyline's vertices are placed every ``spacing_fraction`` × canvas size of 2D
+arc length over that interval (equal spacing, both ends kept), at fractional frames.
+
+Both targets come from one smoothed 3D curve: ``points_3d`` is that curve at the vertices'
+fractional frames (linear in time between frames) and the clean polyline is its projection,
+so Π_cam(T_3D) = T_2D vertex by vertex. Resampling by arc length rather than every few frames
+keeps slow joints from becoming knots of sub-pixel segments that jitter turns into scribbles.
 """
 
 from __future__ import annotations
@@ -25,8 +32,11 @@ class TrajectoryConfig:
     """Trajectory extraction parameters.
 
     Attributes:
-        joints: joints whose trajectories are drawn (default: end-effectors + pelvis).
-        stride: subsampling step, frames.
+        joints: joints whose trajectories are drawn, a subset of
+            ``skeleton.TRAJECTORY_JOINTS`` (default: all of them).
+        spacing_fraction: largest 2D arc length between polyline vertices, fraction of the
+            canvas size (0.03 -> about 15 px on a 512 px canvas: several times the 1–3 px
+            jitter, so a stroke wobbles instead of zig-zagging).
         savgol_window: Savitzky–Golay window, frames (odd; clipped to short clips).
         savgol_order: its polynomial order.
         trim_fraction: the active interval drops the first and last ``trim_fraction`` of the
@@ -35,7 +45,7 @@ class TrajectoryConfig:
     """
 
     joints: tuple[int, ...] = TRAJECTORY_JOINTS
-    stride: int = 2
+    spacing_fraction: float = 0.03
     savgol_window: int = 9
     savgol_order: int = 2
     trim_fraction: float = 0.02
@@ -43,12 +53,13 @@ class TrajectoryConfig:
 
     def __post_init__(self) -> None:
         joints = tuple(int(j) for j in self.joints)
-        if not joints or len(set(joints)) != len(joints) or not all(0 <= j < NUM_JOINTS for j in joints):
-            raise ConfigError(f"trajectories.joints must be distinct joint indices in [0, "
-                              f"{NUM_JOINTS}), got {self.joints!r}")
+        if not joints or len(set(joints)) != len(joints) or not set(joints) <= set(TRAJECTORY_JOINTS):
+            raise ConfigError(f"trajectories.joints must be distinct joints of "
+                              f"skeleton.TRAJECTORY_JOINTS {TRAJECTORY_JOINTS}, got {self.joints!r}")
         object.__setattr__(self, "joints", joints)
-        if not self.stride >= 1:
-            raise ConfigError(f"trajectories.stride must be >= 1, got {self.stride}")
+        if not 0.0 < self.spacing_fraction <= 0.5:
+            raise ConfigError(f"trajectories.spacing_fraction must be in (0, 0.5], got "
+                              f"{self.spacing_fraction}")
         if not (self.savgol_window % 2 == 1 and self.savgol_window > self.savgol_order >= 1):
             raise ConfigError(f"trajectories.savgol_window must be odd and > savgol_order >= 1, "
                               f"got window {self.savgol_window}, order {self.savgol_order}")
@@ -79,7 +90,7 @@ def savgol_smooth(signal: np.ndarray, window: int, order: int, axis: int, deriv:
 
 
 def smooth_tracks(tracks: np.ndarray, config: TrajectoryConfig) -> np.ndarray:
-    """Savitzky–Golay smoothing along frames of (..., N, 2) tracks (window clipped to N)."""
+    """Savitzky–Golay smoothing along frames of (..., N, C) tracks (window clipped to N)."""
     return savgol_smooth(tracks, config.savgol_window, config.savgol_order, axis=-2)
 
 
@@ -112,8 +123,54 @@ def active_intervals(tracks: np.ndarray, config: TrajectoryConfig) -> np.ndarray
     return np.stack([beg, end], 1).astype(np.int64)
 
 
-def subsample_frames(interval: tuple[int, int], stride: int) -> np.ndarray:
-    """Frames n_beg, n_beg + stride, … of an inclusive interval, n_end always included."""
-    beg, end = int(interval[0]), int(interval[1])
-    frames = np.arange(beg, end + 1, stride)
-    return frames if frames[-1] == end else np.append(frames, end)
+def arc_length_frames(tracks: np.ndarray, intervals: np.ndarray, spacing: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Fractional frames of vertices equally spaced in 2D arc length along each track.
+
+    Track t's arc length L_t over its interval (the track linear between frames) is cut into
+    ceil(L_t / spacing) equal pieces (at least one); the vertices are the pieces' ends, so a
+    track's first vertex is at n_beg and its last at n_end. Batched over tracks.
+
+    Args:
+        tracks: (T, N, 2) pixels.
+        intervals: (T, 2) inclusive (n_beg, n_end).
+        spacing: the largest arc length between vertices, pixels.
+
+    Returns:
+        frames (L,) float64, increasing within each track, and counts (T,) int64 (>= 2) of
+        each track's vertices, which come in track order.
+    """
+    num, num_frames = tracks.shape[:2]
+    step = np.sqrt(((tracks[:, 1:] - tracks[:, :-1]) ** 2).sum(-1))                 # (T, N - 1)
+    arc = np.concatenate([np.zeros((num, 1)), np.cumsum(step, 1)], 1)             # (T, N)
+    beg, end = np.asarray(intervals, np.int64).T
+    rows = np.arange(num)
+    base, total = arc[rows, beg], arc[rows, end] - arc[rows, beg]
+    pieces = np.maximum(1, np.ceil(total / spacing - 1e-9)).astype(np.int64)      # (T,)
+    counts = pieces + 1
+    owner = np.repeat(rows, counts)                                               # (L,)
+    index = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    target = base[owner] + total[owner] * index / pieces[owner]
+    # one search over all tracks: track t's arc shifted by t · (longest arc + 1) keeps the
+    # keys increasing from track to track
+    shift = (arc[:, -1].max(initial=0.0) + 1.0) * rows
+    keys = (arc + shift[:, None]).ravel()
+    found = np.searchsorted(keys, target + shift[owner], side="left") - owner * num_frames
+    found = np.minimum(np.maximum(found, beg[owner] + 1), end[owner])             # arc[f-1] < target <= arc[f]
+    length = step[owner, np.maximum(found - 1, 0)] if num_frames > 1 else np.zeros(len(owner))
+    below = arc[owner, found - 1] if num_frames > 1 else np.zeros(len(owner))
+    frac = np.divide(target - below, length, out=np.ones_like(target), where=length > 0)
+    frames = found - 1 + np.minimum(np.maximum(frac, 0.0), 1.0)
+    first = np.cumsum(counts) - counts
+    frames[first], frames[first + counts - 1] = beg, end
+    return frames, counts
+
+
+def sample_tracks(tracks: np.ndarray, owner: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """Tracks (T, N, C) at fractional ``frames`` (L,) of tracks ``owner`` (L,), linear
+    between frames -> (L, C)."""
+    last = tracks.shape[1] - 1
+    low = np.minimum(np.maximum(np.floor(frames).astype(np.int64), 0), last)
+    high = np.minimum(low + 1, last)
+    t = (frames - low)[:, None]
+    return tracks[owner, low] * (1.0 - t) + tracks[owner, high] * t

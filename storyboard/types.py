@@ -54,8 +54,10 @@ class Camera:
 class Event:
     """A motion-salient event found by keyframe detection (S4.1 step 2).
 
-    ``kind`` is one of "speed_peak", "contact_onset", "contact_offset", "stance_onset",
-    "stance_offset", "root_reversal"; ``human``/``joint`` are -1 where not applicable.
+    ``kind`` is one of ``events.EVENT_KINDS``: "contact_onset", "contact_offset", "handoff",
+    "root_start", "root_stop", "root_reversal", "root_turn", "speed_peak", "stance_onset",
+    "stance_offset" (what each means, and its ``human``/``joint``/``score``: the module
+    docstring of :mod:`.events`); ``human``/``joint`` are -1 where not applicable.
     """
 
     frame: int
@@ -74,11 +76,16 @@ class Trajectory:
         active_interval: (n_beg, n_end), 0-based inclusive frames.
         strokes: the perturbed, hand-drawn-looking polyline as separate stroke segments
             (breaks split it), each (L_s, 2) float32 pixels.
-        clean: (L, 2) float32 clean (subsampled, smoothed) polyline, pixels.
-        clean_frames: (L,) int frame index of each clean vertex.
-        points_3d: (L, 3) float32 world-space joint positions at ``clean_frames`` (the 3D
+        clean: (L, 2) float32 clean polyline, pixels: the projection of ``points_3d``, its
+            vertices equally spaced in arc length (:mod:`.trajectories`).
+        clean_frames: (L,) float32 fractional 0-based frame of each clean vertex.
+        points_3d: (L, 3) float32 world-space smoothed joint path at ``clean_frames`` (the 3D
             target T_3D the alignment encoders lift to).
-        arrow: (2, 2) float32 pixels, [tail, head] of the direction-of-motion arrow.
+        arrow: (2, 2) float32 pixels, [tail, head] of the direction-of-motion arrow, both on
+            one of ``strokes`` (tail = head: no arrow).
+        stroke_sources: per stroke, (L_s,) int32 index into ``clean`` of the vertex each
+            stroke vertex was drawn from (so drawn − clean is the perturbation); empty where
+            unknown (hand-drawn strokes).
     """
 
     human: int
@@ -89,6 +96,7 @@ class Trajectory:
     clean_frames: np.ndarray
     points_3d: np.ndarray
     arrow: np.ndarray
+    stroke_sources: tuple[np.ndarray, ...] = ()
 
 
 @dataclass(frozen=True)

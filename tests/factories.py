@@ -85,8 +85,9 @@ def make_storyboard(clip: MotionClip | None = None, num_keyframes: int = 3, seed
             trajs.append(Trajectory(
                 human=h, joint=j, active_interval=(0, n - 1),
                 strokes=(noisy[:cut], noisy[cut + 1:]), clean=poly,
-                clean_frames=np.arange(n, dtype=np.int64), points_3d=clip.positions[h, :, j].copy(),
-                arrow=np.stack([poly[n // 2 - 1], poly[n // 2]]).astype(np.float32)))
+                clean_frames=np.arange(n, dtype=np.float32), points_3d=clip.positions[h, :, j].copy(),
+                arrow=np.stack([poly[n // 2 - 1], poly[n // 2]]).astype(np.float32),
+                stroke_sources=(np.arange(cut, dtype=np.int32), np.arange(cut + 1, n, dtype=np.int32))))
     sil = np.zeros((clip.num_objects, num_keyframes, silhouette_size, silhouette_size), np.uint8)
     sil[:, :, 4:12, 3:13] = 255
     return Storyboard(

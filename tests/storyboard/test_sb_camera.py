@@ -75,7 +75,53 @@ def test_fitted_camera_angles_within_ranges():
         assert 15.0 - 1e-6 <= elevation <= 30.0 + 1e-6
         offset = np.degrees(np.arctan2(view[0], view[2]) - np.arctan2(facing[0], facing[1]))
         offset = abs((offset + 180.0) % 360.0 - 180.0)
-        assert 30.0 - 1e-6 <= offset <= 45.0 + 1e-6
+        assert 20.0 - 1e-6 <= offset <= 60.0 + 1e-6
+
+
+def _figure_score(camera, clip, frames):
+    """Mean over frames of the smallest figure's vertical extent, pixels (the fit's criterion)."""
+    y = camera.project(clip.positions[:, frames])[..., 1]                    # (H, K, 22)
+    return float((y.max(-1) - y.min(-1)).min(0).mean())
+
+
+def test_kept_view_is_the_best_candidate():
+    clip = make_clip(num_frames=60, speed=1.5)  # a pass along +X: the union is wide
+    frames = np.array([5, 30, 55])
+    config = CameraConfig(views=6)
+    camera = fit_camera_to_clip(clip, config, np.random.default_rng(4), frames)
+    # re-derive every candidate from the same draws; the choice frames every 4th frame
+    rng = np.random.default_rng(4)
+    facing = pair_facing(clip.positions, rng)
+    elevation = np.deg2rad(rng.uniform(15.0, 30.0, 6))
+    offset = rng.uniform(-1.0, 1.0, 6)
+    azimuth = np.arctan2(facing[0], facing[1]) + np.sign(offset) * np.deg2rad(20.0 + np.abs(offset) * 40.0)
+    points = np.concatenate([clip.positions.reshape(-1, 3), clip.object_anchors.reshape(-1, 3)])
+    sparse = np.concatenate([clip.positions[:, ::4].reshape(-1, 3), clip.object_anchors[:, ::4].reshape(-1, 3)])
+    centre = (points.min(0) + points.max(0)) / 2
+    radius = max(np.linalg.norm(points - centre, axis=1).max(), 0.5)
+    scores, extrinsics = [], []
+    for el, az in zip(elevation, azimuth):
+        eye = centre + 3.0 * radius * np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
+        extr = look_at(eye, centre)
+        cam = sparse @ extr[:3, :3].T + extr[:3, 3]
+        scale = 0.9 * 512 / np.ptp(cam[:, :2] / cam[:, 2:], 0).max()
+        intr = np.array([[scale, 0, 0], [0, scale, 0], [0, 0, 1.0]])
+        scores.append(_figure_score(Camera(intr, extr, 512, 512), clip, frames))
+        extrinsics.append(extr)
+    assert np.allclose(camera.world_to_camera, extrinsics[int(np.argmax(scores))])
+    assert max(scores) > min(scores) * 1.05  # the choice matters on this clip
+    uv = camera.project(points)
+    assert np.isclose(np.ptp(uv, 0).max(), 0.9 * 512) and (uv >= 0).all() and (uv < 512).all()
+
+
+def test_more_views_give_larger_figures():
+    clip = make_clip(num_frames=60, speed=1.5)
+    frames = np.array([5, 30, 55])
+    one = [_figure_score(fit_camera_to_clip(clip, CameraConfig(views=1), np.random.default_rng(s), frames),
+                         clip, frames) for s in range(10)]
+    many = [_figure_score(fit_camera_to_clip(clip, CameraConfig(views=8), np.random.default_rng(s), frames),
+                          clip, frames) for s in range(10)]
+    assert np.mean(many) > 1.05 * np.mean(one)
 
 
 def test_pair_facing_is_perpendicular_to_the_pair():
@@ -90,7 +136,8 @@ def test_pair_facing_is_perpendicular_to_the_pair():
 
 @pytest.mark.parametrize("kwargs", [dict(model="fisheye"), dict(canvas_size=8),
                                     dict(elevation_deg=(30.0, 15.0)), dict(fill=1.5),
-                                    dict(distance_factor=1.0), dict(azimuth_offset_deg=(10, 200))])
+                                    dict(distance_factor=1.0), dict(azimuth_offset_deg=(10, 200)),
+                                    dict(views=0)])
 def test_bad_camera_config(kwargs):
     with pytest.raises(ConfigError, match=str(list(kwargs)[0])):
         CameraConfig(**kwargs)

@@ -1,29 +1,21 @@
-"""Keyframe events and selection (S4.1 step 2) and ν(k) of Eq. (S1)."""
+"""Keyframe selection (S4.1 step 2): ranking, suppression by type, coverage, K; ν(k) of Eq. (S1)."""
 
 import numpy as np
 import pytest
 
-from factories import make_box_asset, make_still_clip
 from sketch2colab.datasets.errors import ConfigError
-from sketch2colab.datasets.skeleton import FEET, WRISTS
-from sketch2colab.storyboard.keyframes import (KeyframeConfig, detect_events, frames_to_locations,
-                                               hysteresis, num_keyframes, nu, select_keyframes)
+from sketch2colab.storyboard.events import EVENT_KINDS
+from sketch2colab.storyboard.keyframes import (KeyframeConfig, fills_needed, frames_to_locations, nu,
+                                               rank_events, select_keyframes)
+from sketch2colab.storyboard.quality import keyframe_free_runs
 from sketch2colab.storyboard.types import Event
 
 CONFIG = KeyframeConfig()
-BOX = make_box_asset()
+EXACT = KeyframeConfig(keep_probability=(1.0,), fill_jitter=0.0)  # no coins, no jitter
 
 
-def _events(clip, config=CONFIG):
-    rot = np.repeat(np.eye(3)[None, None], clip.num_objects, 0).repeat(clip.num_frames, 1)
-    boxes = np.array([[BOX.vertices.min(0), BOX.vertices.max(0)]] * clip.num_objects).reshape(-1, 2, 3)
-    return detect_events(clip.positions, clip.fps, config, rot, clip.object_poses[..., :3],
-                         clip.object_anchors, boxes)
-
-
-def _frames(events, kind, human=None, joint=None):
-    return [e.frame for e in events if e.kind == kind and (human is None or e.human == human)
-            and (joint is None or e.joint == joint)]
+def _select(events, num_frames=120, config=EXACT, seed=0):
+    return select_keyframes(tuple(events), num_frames, config, np.random.default_rng(seed)).tolist()
 
 
 def test_nu_hand_computed():
@@ -42,107 +34,93 @@ def test_locations_round_trip_through_nu(num_frames):
     assert np.array_equal(nu(locations, num_frames) - 1, frames)
 
 
-def test_hysteresis_hand_computed():
-    d = np.array([0.2, 0.12, 0.08, 0.12, 0.14, 0.16, 0.09, 0.11])
-    state = hysteresis(d < 0.10, d > 0.15)
-    assert state.tolist() == [False, False, True, True, True, False, True, True]
+def test_ranking_by_tier_then_score():
+    events = (Event(5, "speed_peak", 0, 20, 3.0), Event(9, "root_start", 0, 0, 1.2),
+              Event(7, "contact_offset", 1, 21, 1.0), Event(8, "stance_onset", 0, 10, 1.0),
+              Event(3, "root_reversal", 0, 0, 0.9))
+    assert [e.frame for e in rank_events(events, CONFIG)] == [7, 9, 3, 5]  # stance: tier 0
 
 
-def test_contact_onset_and_offset_found():
-    clip = make_still_clip(num_frames=120)
-    pos = clip.positions.copy()
-    n = np.arange(120)
-    # box face at x = 0.3; distance = x - 0.3 crosses 0.10 (enter) at frame 40, 0.15 (leave) at 81
-    x = np.where(n < 40, 0.4 + 0.02 * (40 - n), 0.35)
-    x = np.where(n > 80, 0.35 + 0.05 * (n - 80), x)
-    pos[0, :, WRISTS[0]] = np.stack([x, np.full(120, 1.0), np.zeros(120)], -1)
-    events = _events(clip.replace(positions=pos))
-    onsets = _frames(events, "contact_onset", 0, WRISTS[0])
-    offsets = _frames(events, "contact_offset", 0, WRISTS[0])
-    assert len(onsets) == 1 and abs(onsets[0] - 40) <= 2
-    assert len(offsets) == 1 and abs(offsets[0] - 82) <= 2
+def test_no_events_fill_hand_computed():
+    # G = 60, E = 42: virtual keyframes at E - G - 1 = -19 and N + G - E = 138; two fills at
+    # -19 + 157 / 3 = 33.3 -> 33 and 33 + 105 / 2 = 85.5 -> 86 (runs 33, 52, 33)
+    assert fills_needed([], 120, EXACT) == 2
+    assert _select(()) == [33, 86]
 
 
-def test_hand_to_hand_contact():
-    clip = make_still_clip(num_frames=90, objects=0)
-    pos = clip.positions.copy()
-    n = np.arange(90)
-    gap = np.clip(0.5 - 0.01 * n, 0.02, None)  # < 0.10 from frame 41 on
-    pos[0, :, WRISTS[1]] = np.stack([np.zeros(90), np.full(90, 1.3), -gap / 2], -1)
-    pos[1, :, WRISTS[1]] = np.stack([np.zeros(90), np.full(90, 1.3), gap / 2], -1)
-    onsets = _frames(_events(clip.replace(positions=pos)), "contact_onset", 0, WRISTS[1])
-    assert len(onsets) == 1 and abs(onsets[0] - 41) <= 2
+def test_contact_offset_is_not_suppressed_by_a_nearby_onset():
+    # the issue's case: a grasp 13 frames before the release must not hide it
+    events = [Event(40, "contact_onset", 0, 20), Event(53, "contact_offset", 0, 20),
+              Event(45, "root_stop", 0, 0, 1.0), Event(47, "speed_peak", 0, 21, 2.0)]
+    frames = _select(events)
+    assert 40 in frames and 53 in frames
+    assert 45 not in frames and 47 not in frames  # lower tiers within 0.1 N of a contact beat
 
 
-def test_foot_stance_onset():
-    clip = make_still_clip(num_frames=90, objects=0)
-    pos = clip.positions.copy()
-    n = np.arange(90)
-    lift = np.clip(0.3 - 0.03 * (n - 20), 0.0, 0.3)  # foot lands at frame 30 at 0.9 m/s
-    pos[0, :, FEET[0], 1] += lift
-    events = _events(clip.replace(positions=pos))
-    onsets = _frames(events, "stance_onset", 0, FEET[0])
-    offsets = _frames(events, "stance_offset", 0, FEET[0])
-    assert len(onsets) == 1 and 29 <= onsets[0] <= 33
-    assert len(offsets) == 0  # it starts raised: no stance to leave
-    assert not _frames(events, "stance_onset", 1)  # the other person never moves
-
-
-def test_root_reversal():
-    clip = make_still_clip(num_frames=120, objects=0)
-    n = np.arange(120)
-    x = np.where(n <= 60, n, 120 - n) / 30.0  # +1 m/s until frame 60, then -1 m/s
-    pos = clip.positions.copy()
-    pos[0, :, :, 0] += x[:, None]
-    events = _events(clip.replace(positions=pos))
-    reversals = _frames(events, "root_reversal", 0)
-    assert len(reversals) == 1 and abs(reversals[0] - 60) <= 2
-    assert not _frames(events, "root_reversal", 1)
-
-
-def test_speed_peak():
-    clip = make_still_clip(num_frames=120, objects=0)
-    n = np.arange(120)
-    speed = 1.5 * np.exp(-0.5 * ((n - 70) / 6.0) ** 2)  # m/s, one bump at frame 70
-    pos = clip.positions.copy()
-    pos[1, :, :, 0] += (np.cumsum(speed) / 30.0)[:, None]
-    peaks = _frames(_events(clip.replace(positions=pos)), "speed_peak", 1)
-    assert len(peaks) == 1 and abs(peaks[0] - 70) <= 2
-
-
-def test_still_clip_has_no_events():
-    assert _events(make_still_clip(num_frames=60)) == ()
-
-
-@pytest.mark.parametrize("num_frames", [2, 10, 16, 45, 60, 120, 150, 400])
-def test_k_in_range_and_frames_distinct(num_frames):
-    rng = np.random.default_rng(num_frames)
-    events = tuple(Event(int(f), "speed_peak", 0, -1, float(s))
-                   for f, s in zip(rng.integers(0, num_frames, 6), rng.random(6)))
-    frames = select_keyframes(events, num_frames, CONFIG)
-    assert 2 <= len(frames) <= 5 and len(frames) == num_keyframes(num_frames, CONFIG)
-    assert len(set(frames.tolist())) == len(frames) and (np.diff(frames) > 0).all()
-    assert frames.min() >= 0 and frames.max() < num_frames
-
-
-def test_selection_covers_events_with_nms():
-    events = (Event(50, "contact_onset", 0, 20), Event(52, "contact_onset", 1, 21),
-              Event(100, "root_reversal", 0, 0, 0.9))
-    frames = select_keyframes(events, 120, CONFIG)  # K = round(120 / 30) = 4, gap 15 frames
-    assert len(frames) == 4
+def test_events_within_merge_frames_share_a_keyframe():
+    events = [Event(50, "contact_onset", 0, 20), Event(52, "contact_onset", 1, 21),
+              Event(100, "root_reversal", 0, 0, 0.9)]
+    frames = _select(events)
     assert 50 in frames and 52 not in frames and 100 in frames
-    assert np.abs(np.diff(frames)).min() >= 15
 
 
-def test_selection_without_events_spreads_evenly():
-    frames = select_keyframes((), 120, CONFIG)
-    assert len(frames) == 4 and np.diff(frames).min() >= 20
-    assert frames.min() >= 5 and frames.max() <= 114
+def test_far_lower_tier_beats_are_kept():
+    events = [Event(30, "contact_onset", 0, 20), Event(80, "root_turn", 1, 0, 0.7),
+              Event(100, "speed_peak", 0, 15, 0.5)]
+    assert _select(events) == [30, 80, 100]
 
 
-@pytest.mark.parametrize("kwargs", [dict(num_keyframes=(3, 2)), dict(contact_enter=0.2),
-                                    dict(stance_height=(0.1, 0.05)), dict(weights={"speed_peak": 1.0}),
-                                    dict(nms_fraction=2.0)])
+def test_tier_zero_is_never_a_keyframe():
+    stance = [Event(f, "stance_onset", 0, 10) for f in (33, 86)]
+    assert _select(stance) == _select(())  # the same fills; stance frames are not snapped to
+
+
+def test_coverage_fill_snaps_to_a_nearby_event():
+    # one beat at 20 leaves 99 frames after it: one fill, near 20 + 118 / 2 = 79 and within
+    # [138 - 61, 20 + 61] = [77, 81]; the (coin-dropped) travel beat at 80 is taken there
+    kept = KeyframeConfig(keep_probability=(1.0, 0.0), fill_jitter=0.2)
+    events = [Event(20, "contact_onset", 0, 20), Event(80, "root_stop", 1, 0, 1.0)]
+    assert _select(events, config=kept) == [20, 80]
+    fills = {_select(events[:1], config=kept, seed=s)[1] for s in range(20)}
+    assert fills <= set(range(77, 82)) and len(fills) > 1  # jittered, within the window
+
+
+def test_k_max_bounds_and_lowest_ranked_beats_go_first():
+    events = [Event(f, "contact_onset", 0, 20, 1.0 + 0.01 * i) for i, f in enumerate(range(5, 120, 16))]
+    frames = _select(events)
+    assert len(frames) == 5
+    ranked = [e.frame for e in rank_events(tuple(events), EXACT)]
+    assert frames == sorted(ranked[:5]) or fills_needed(sorted(ranked[:5]), 120, EXACT) > 0
+    assert keyframe_free_runs(np.array(frames), 120)[1:-1].max() <= 60
+
+
+@pytest.mark.parametrize("num_frames", [2, 10, 16, 45, 120, 301])
+def test_random_events_give_valid_covering_keyframes(num_frames):
+    rng = np.random.default_rng(num_frames)
+    gap, edge = int(0.5 * num_frames), int(0.35 * num_frames)
+    for trial in range(40):
+        count = int(rng.integers(0, 9))
+        events = tuple(Event(int(f), str(rng.choice(EVENT_KINDS)), 0, -1, float(s))
+                       for f, s in zip(rng.integers(0, num_frames, count), rng.random(count)))
+        frames = np.asarray(_select(events, num_frames, CONFIG, seed=trial))
+        assert 2 <= len(frames) <= 5 and (np.diff(frames) > 0).all()
+        assert frames.min() >= 0 and frames.max() < num_frames
+        runs = keyframe_free_runs(frames, num_frames)
+        if num_frames >= 10:
+            assert runs[0] <= edge and runs[-1] <= edge and runs[1:-1].max(initial=0) <= gap
+
+
+def test_k_follows_the_events_and_the_seed():
+    beats = [Event(f, "root_start", 0, 0, 1.0) for f in (20, 45, 70, 95)]
+    ks = {len(_select(beats, config=CONFIG, seed=s)) for s in range(30)}
+    assert ks >= {3, 4} and ks <= {2, 3, 4, 5}  # travel beats are kept with probability 0.75
+    assert _select(beats, config=CONFIG, seed=3) == _select(beats, config=CONFIG, seed=3)
+    assert len(_select(())) == 2 and len(_select(beats)) == 4
+
+
+@pytest.mark.parametrize("kwargs", [dict(num_keyframes=(3, 2)), dict(tiers={"speed_peak": 1}),
+                                    dict(keep_probability=(1.0, 1.5)), dict(spacing_fraction=2.0),
+                                    dict(edge_fraction=0.7), dict(merge_frames=-1)])
 def test_bad_keyframe_config(kwargs):
     with pytest.raises(ConfigError, match=str(list(kwargs)[0])):
         KeyframeConfig(**kwargs)

@@ -1,5 +1,6 @@
 """Storyboard shards: schema, write -> read round trips, bad input."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -108,6 +109,37 @@ def test_other_format_version_is_a_one_line_error(tmp_path):
     with pytest.raises(FormatVersionError, match="format version 0.1") as err:
         list(load_storyboard_folder(tmp_path))
     assert "\n" not in str(err.value)
+
+
+def test_a_1_0_folder_names_its_version_and_the_command_that_regenerates_it(tmp_path):
+    assert FORMAT_VERSIONS["storyboard"] == "2.0"
+    _folder(tmp_path, _boards(), ["train", "train", "val"], version="1.0")
+    with pytest.raises(FormatVersionError, match=r"format version 1\.0, this sketch2colab reads 2\.0; "
+                       r"re-run .*: s2c storyboard --motion MOTION_DIR --out NEW_DIR"):
+        list(load_storyboard_folder(tmp_path))
+
+
+def test_cli_on_a_1_0_folder_exits_2_with_the_regenerate_command(tmp_path, capsys):
+    from sketch2colab.pipelines.cli import main
+    _folder(tmp_path / "old", _boards(), ["train", "train", "val"], version="1.0")
+    assert main(["render", "--storyboard", str(tmp_path / "old"), "--clip", "a",
+                 "--out", str(tmp_path / "a.png")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "format version 1.0" in err and "s2c storyboard --motion MOTION_DIR" in err and "\n" not in err
+
+
+def test_stroke_sources_round_trip_and_unknown_sources_read_as_empty(tmp_path):
+    board = _boards()[0]
+    assert all(len(t.stroke_sources) == len(t.strokes) for t in board.trajectories)
+    drawn = dataclasses.replace(board.trajectories[0], stroke_sources=())   # e.g. hand-drawn
+    board = dataclasses.replace(board, trajectories=(drawn,) + board.trajectories[1:])
+    table = storyboard_table([board], ["train"])
+    flat = table.column("stroke_sources").to_pylist()[0]
+    assert flat[:sum(len(s) for s in drawn.strokes)] == [-1] * sum(len(s) for s in drawn.strokes)
+    got = storyboards_from_table(table)[0]
+    assert got.trajectories[0].stroke_sources == ()
+    assert [s.tolist() for s in got.trajectories[1].stroke_sources] == [
+        s.tolist() for s in board.trajectories[1].stroke_sources]
 
 
 def test_motion_folder_is_not_a_storyboard_folder(tmp_path):

@@ -1,4 +1,4 @@
-"""Trajectory polylines (S4.1 step 4): smoothing, active intervals, subsampling."""
+"""Trajectory polylines (S4.1 step 4): smoothing, active intervals, arc-length resampling."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ from scipy.signal import savgol_filter
 
 from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.storyboard.trajectories import (TrajectoryConfig, active_intervals, savgol_smooth,
-                                                  smooth_tracks, subsample_frames)
+                                                  arc_length_frames, sample_tracks, smooth_tracks)
 
 
 @pytest.mark.parametrize("deriv", [0, 1])
@@ -45,12 +45,51 @@ def test_short_motion_widened_to_min_length_on_the_clip():
     assert intervals[2, 1] - intervals[2, 0] + 1 == 8 and intervals[2, 0] <= 9 <= intervals[2, 1]
 
 
-def test_subsample_frames_keeps_last():
-    assert subsample_frames((3, 10), 3).tolist() == [3, 6, 9, 10]
-    assert subsample_frames((0, 8), 2).tolist() == [0, 2, 4, 6, 8]
+def test_arc_length_frames_hand_computed():
+    # frames 0..4 at x = 0, 1, 3, 6, 10 (arc 10 px); spacing 4 -> 3 pieces of 10/3 px
+    track = np.stack([np.array([0.0, 1.0, 3.0, 6.0, 10.0]), np.zeros(5)], -1)
+    frames, counts = arc_length_frames(track[None], np.array([[0, 4]]), 4.0)
+    assert counts.tolist() == [4]
+    x = np.interp(frames, np.arange(5), track[:, 0])
+    assert np.allclose(x, [0.0, 10 / 3, 20 / 3, 10.0])
+    assert np.allclose(frames, [0.0, 2 + (10 / 3 - 3) / 3, 3 + (20 / 3 - 6) / 4, 4.0])
 
 
-@pytest.mark.parametrize("kwargs", [dict(joints=(0, 0)), dict(joints=(30,)), dict(stride=0),
+def test_arc_length_frames_skip_pauses_and_keep_both_ends():
+    # still over frames 0..9, moves 2 px/frame over 10..29, still again: vertices ~5 px apart,
+    # none inside the pauses except the interval's two ends
+    x = np.clip(np.arange(40) - 10, 0, 20) * 2.0
+    track = np.stack([x, np.zeros(40)], -1)
+    frames, _ = arc_length_frames(track[None], np.array([[0, 39]]), 5.0)
+    assert frames[0] == 0.0 and frames[-1] == 39.0 and len(frames) == 9
+    assert np.allclose(np.diff(np.interp(frames, np.arange(40), x))[:-1], 5.0)
+    assert (frames[1:-1] > 10).all() and (frames[1:-1] <= 30).all()
+    static = np.zeros((12, 2))
+    assert arc_length_frames(static[None], np.array([[2, 9]]), 5.0)[0].tolist() == [2.0, 9.0]
+
+
+def test_arc_length_frames_batched_equals_one_track_at_a_time():
+    rng = np.random.default_rng(4)
+    tracks = np.cumsum(rng.normal(0, 3, (6, 50, 2)), 1)
+    tracks[2] = 7.0                                                     # a static track
+    intervals = np.array([[0, 49], [5, 30], [0, 49], [10, 11], [20, 49], [0, 7]])
+    frames, counts = arc_length_frames(tracks, intervals, 6.0)
+    parts = np.split(frames, np.cumsum(counts)[:-1])
+    for t in range(6):
+        alone, count = arc_length_frames(tracks[t:t + 1], intervals[t:t + 1], 6.0)
+        assert count[0] == counts[t] and np.allclose(parts[t], alone)
+        assert parts[t][0] == intervals[t, 0] and parts[t][-1] == intervals[t, 1]
+
+
+def test_sample_tracks_is_linear_between_frames():
+    track = np.array([[0.0, 0.0, 0.0], [2.0, 4.0, 6.0], [2.0, 4.0, 8.0]])
+    tracks = np.stack([track, -track])
+    out = sample_tracks(tracks, np.array([0, 0, 1, 0]), np.array([0.0, 0.25, 1.5, 2.0]))
+    assert np.allclose(out, [[0, 0, 0], [0.5, 1.0, 1.5], [-2.0, -4.0, -7.0], [2.0, 4.0, 8.0]])
+
+
+@pytest.mark.parametrize("kwargs", [dict(joints=(0, 0)), dict(joints=(30,)), dict(joints=(3,)),
+                                    dict(spacing_fraction=0.0),
                                     dict(savgol_window=8), dict(trim_fraction=0.6)])
 def test_bad_trajectory_config(kwargs):
     with pytest.raises(ConfigError):
