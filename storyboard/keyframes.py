@@ -10,10 +10,10 @@
 2. Take events in rank order. One within ``merge_frames`` of a chosen keyframe is already
    covered. Suppression depends on the type: a tier-1 event is never suppressed by distance
    (a grasp and the release 13 frames later both get a keyframe); a lower-tier event is
-   suppressed within ``spacing_fraction · N`` of any chosen keyframe. A beat of tier t is
-   kept with probability ``keep_probability[t - 1]`` (seeded; by default every contact beat,
-   three in four travel beats, one in three speed peaks), so K varies from clip to clip
-   with the events the clip has, as people draw 2-, 3- or 5-panel storyboards.
+   suppressed within ``spacing_fraction · N`` of any chosen keyframe. Every contact beat is
+   taken; lower-tier beats only while the clip's beat budget, drawn uniformly from
+   ``budget`` (seeded), is not spent — as people draw 2-, 3- or 5-panel storyboards of the
+   same action, while a clip with few events never gets filler panels to reach it.
 3. Coverage: no keyframe-free run of frames longer than ``max_gap_fraction · N``, and none
    longer than ``edge_fraction · N`` before the first or after the last keyframe. The fewest
    keyframes that achieve it are added (lowest-ranked beats are dropped first when they would
@@ -58,8 +58,8 @@ class KeyframeConfig:
         merge_frames: an event this close to a chosen keyframe is covered by it, frames.
         spacing_fraction: tier >= 2 events closer than this fraction of N to a chosen
             keyframe are suppressed.
-        keep_probability: chance that a beat of tier 1, 2, 3, ... is kept (the last value
-            for higher tiers).
+        budget: (min, max) beats a clip's storyboard aims at, drawn uniformly per clip
+            (default: (1, k_max)); tier-1 beats are taken beyond it, up to k_max.
         max_gap_fraction: longest keyframe-free run between keyframes, fraction of N.
         edge_fraction: longest keyframe-free run before the first / after the last
             keyframe, fraction of N.
@@ -71,9 +71,9 @@ class KeyframeConfig:
     tiers: Mapping[str, int] = field(default_factory=_default_tiers)
     merge_frames: int = 2
     spacing_fraction: float = 0.1
-    keep_probability: tuple[float, ...] = (1.0, 0.75, 0.3)
+    budget: tuple[int, int] | None = None
     max_gap_fraction: float = 0.5
-    edge_fraction: float = 0.35
+    edge_fraction: float = 0.3
     fill_jitter: float = 0.2
 
     def __post_init__(self) -> None:
@@ -92,11 +92,12 @@ class KeyframeConfig:
         for name in ("spacing_fraction", "fill_jitter"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"keyframes.{name} must be in [0, 1], got {getattr(self, name)}")
-        keep = tuple(float(p) for p in self.keep_probability)
-        if not keep or not all(0.0 <= p <= 1.0 for p in keep):
-            raise ConfigError(f"keyframes.keep_probability must be probabilities in [0, 1], got "
-                              f"{self.keep_probability!r}")
-        object.__setattr__(self, "keep_probability", keep)
+        budget = (1, k_max) if self.budget is None else tuple(self.budget)
+        if not (len(budget) == 2 and all(isinstance(b, int) for b in budget)
+                and 0 <= budget[0] <= budget[1] <= k_max):
+            raise ConfigError(f"keyframes.budget must be ints 0 <= min <= max <= "
+                              f"num_keyframes max ({k_max}), got {self.budget!r}")
+        object.__setattr__(self, "budget", budget)
         if not 0.0 < self.edge_fraction <= self.max_gap_fraction <= 1.0:
             raise ConfigError(f"keyframes needs 0 < edge_fraction <= max_gap_fraction <= 1, got "
                               f"{self.edge_fraction} / {self.max_gap_fraction}")
@@ -130,25 +131,22 @@ def rank_events(events: tuple[Event, ...], config: KeyframeConfig) -> list[Event
 
 
 def pick_beats(ranked: list[Event], num_frames: int, config: KeyframeConfig,
-               draws: np.ndarray) -> list[int]:
+               budget: int) -> list[int]:
     """Step 2: the frames of the ranked events that become beats, in rank order.
 
     Args:
         ranked: from :func:`rank_events`.
         num_frames: N.
-        config: tiers, ``merge_frames``, ``spacing_fraction``, ``keep_probability``.
-        draws: (len(ranked),) uniform [0, 1) numbers, one per event (the keep coin).
+        config: tiers, ``merge_frames``, ``spacing_fraction``.
+        budget: beats after which lower-tier (>= 2) events are no longer taken.
     """
     spacing = config.spacing_fraction * num_frames
     beats: list[int] = []
-    for event, u in zip(ranked, draws):
-        tier = config.tiers[event.kind]
+    for event in ranked:
         near = [abs(event.frame - b) for b in beats]
         if any(d <= config.merge_frames for d in near):
             continue
-        if tier >= 2 and any(d < spacing for d in near):
-            continue
-        if u >= config.keep_probability[min(tier, len(config.keep_probability)) - 1]:
+        if config.tiers[event.kind] >= 2 and (len(beats) >= budget or any(d < spacing for d in near)):
             continue
         beats.append(event.frame)
     return beats
@@ -225,14 +223,14 @@ def select_keyframes(events: tuple[Event, ...], num_frames: int, config: Keyfram
         events: the clip's events (``events.detect_events``).
         num_frames: N.
         config: selection parameters.
-        rng: draws one number per rankable event, then one per added keyframe.
+        rng: draws the beat budget, then one number per added keyframe.
 
     Returns:
         (K,) int64 sorted, distinct 0-based frames, k_min <= K <= k_max (K <= N).
     """
     k_min, k_max = config.num_keyframes
     ranked = rank_events(events, config)
-    beats = pick_beats(ranked, num_frames, config, rng.random(len(ranked)))[:k_max]
+    beats = pick_beats(ranked, num_frames, config, int(rng.integers(config.budget[0], config.budget[1] + 1)))[:k_max]
     while beats and len(beats) + fills_needed(beats, num_frames, config) > k_max:
         beats.pop()                                            # the lowest-ranked beat
     unchosen = [e for e in ranked if e.frame not in beats]

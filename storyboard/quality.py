@@ -119,8 +119,9 @@ def arrow_placement(traj: Trajectory, tolerance: float = 0.5) -> tuple[bool, boo
     trajectory has no arrow (tail = head) or no stroke.
 
     "On a drawn stroke": tail and head both within ``tolerance`` px of one stroke. "Over a
-    break": the clean-polyline position closest to the tail lies more than half a vertex
-    outside the clean vertices every stroke was drawn from (in a gap the hand left).
+    break": not on a drawn stroke, and the clean-polyline position closest to the tail lies
+    more than half a vertex outside the clean vertices every stroke was drawn from (in a gap
+    the hand left).
     """
     arrow = np.asarray(traj.arrow, np.float64)
     if not traj.strokes or np.linalg.norm(arrow[1] - arrow[0]) < 1e-6:
@@ -132,7 +133,7 @@ def arrow_placement(traj: Trajectory, tolerance: float = 0.5) -> tuple[bool, boo
     _, position = _distance_to_polyline(arrow[0], clean)
     spans = [index[[0, -1]] for index in stroke_sources(traj)]
     inside = any(lo - 0.5 <= position <= hi + 0.5 for lo, hi in spans)
-    return on, not inside
+    return on, not on and not inside
 
 
 def dislocation_fractions(drawn: np.ndarray, clean: np.ndarray, heights: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from sketch2colab.storyboard.quality import keyframe_free_runs
 from sketch2colab.storyboard.types import Event
 
 CONFIG = KeyframeConfig()
-EXACT = KeyframeConfig(keep_probability=(1.0,), fill_jitter=0.0)  # no coins, no jitter
+EXACT = KeyframeConfig(budget=(5, 5), fill_jitter=0.0)  # a fixed budget, no jitter
 
 
 def _select(events, num_frames=120, config=EXACT, seed=0):
@@ -42,10 +42,10 @@ def test_ranking_by_tier_then_score():
 
 
 def test_no_events_fill_hand_computed():
-    # G = 60, E = 42: virtual keyframes at E - G - 1 = -19 and N + G - E = 138; two fills at
-    # -19 + 157 / 3 = 33.3 -> 33 and 33 + 105 / 2 = 85.5 -> 86 (runs 33, 52, 33)
+    # G = 60, E = 36: virtual keyframes at E - G - 1 = -25 and N + G - E = 144; two fills at
+    # -25 + 169 / 3 = 31.3 -> 31 and 31 + 113 / 2 = 87.5 -> 88 (runs 31, 56, 31)
     assert fills_needed([], 120, EXACT) == 2
-    assert _select(()) == [33, 86]
+    assert _select(()) == [31, 88]
 
 
 def test_contact_offset_is_not_suppressed_by_a_nearby_onset():
@@ -71,18 +71,19 @@ def test_far_lower_tier_beats_are_kept():
 
 
 def test_tier_zero_is_never_a_keyframe():
-    stance = [Event(f, "stance_onset", 0, 10) for f in (33, 86)]
+    stance = [Event(f, "stance_onset", 0, 10) for f in (30, 89)]
     assert _select(stance) == _select(())  # the same fills; stance frames are not snapped to
 
 
 def test_coverage_fill_snaps_to_a_nearby_event():
-    # one beat at 20 leaves 99 frames after it: one fill, near 20 + 118 / 2 = 79 and within
-    # [138 - 61, 20 + 61] = [77, 81]; the (coin-dropped) travel beat at 80 is taken there
-    kept = KeyframeConfig(keep_probability=(1.0, 0.0), fill_jitter=0.2)
-    events = [Event(20, "contact_onset", 0, 20), Event(80, "root_stop", 1, 0, 1.0)]
-    assert _select(events, config=kept) == [20, 80]
+    # one beat at 30 leaves 89 frames after it: one fill, near 30 + 114 / 2 = 87 and within
+    # [144 - 61, 30 + 61] = [83, 91]; the travel beat at 90 (over budget) is taken there
+    kept = KeyframeConfig(budget=(1, 1), fill_jitter=0.2)
+    events = [Event(30, "contact_onset", 0, 20), Event(90, "root_stop", 1, 0, 1.0)]
+    assert fills_needed([30], 120, kept) == 1
+    assert _select(events, config=kept) == [30, 90]
     fills = {_select(events[:1], config=kept, seed=s)[1] for s in range(20)}
-    assert fills <= set(range(77, 82)) and len(fills) > 1  # jittered, within the window
+    assert fills <= set(range(83, 92)) and len(fills) > 1  # jittered, within the window
 
 
 def test_k_max_bounds_and_lowest_ranked_beats_go_first():
@@ -97,7 +98,7 @@ def test_k_max_bounds_and_lowest_ranked_beats_go_first():
 @pytest.mark.parametrize("num_frames", [2, 10, 16, 45, 120, 301])
 def test_random_events_give_valid_covering_keyframes(num_frames):
     rng = np.random.default_rng(num_frames)
-    gap, edge = int(0.5 * num_frames), int(0.35 * num_frames)
+    gap, edge = int(0.5 * num_frames), int(0.3 * num_frames)
     for trial in range(40):
         count = int(rng.integers(0, 9))
         events = tuple(Event(int(f), str(rng.choice(EVENT_KINDS)), 0, -1, float(s))
@@ -111,15 +112,19 @@ def test_random_events_give_valid_covering_keyframes(num_frames):
 
 
 def test_k_follows_the_events_and_the_seed():
+    # four travel beats 25 frames apart: the drawn budget (2..5) takes 2, 3 or all 4; coverage
+    # then adds one keyframe after the 2nd or 3rd (the 2nd's snaps to the beat at 95)
     beats = [Event(f, "root_start", 0, 0, 1.0) for f in (20, 45, 70, 95)]
-    ks = {len(_select(beats, config=CONFIG, seed=s)) for s in range(30)}
-    assert ks >= {3, 4} and ks <= {2, 3, 4, 5}  # travel beats are kept with probability 0.75
+    runs = {tuple(_select(beats, config=CONFIG, seed=s)) for s in range(40)}
+    assert {len(r) for r in runs} == {3, 4} and (20, 45, 95) in runs and (20, 45, 70, 95) in runs
     assert _select(beats, config=CONFIG, seed=3) == _select(beats, config=CONFIG, seed=3)
     assert len(_select(())) == 2 and len(_select(beats)) == 4
+    contacts = beats + [Event(f, "contact_onset", 1, 21) for f in (5, 58)]
+    assert all({5, 58} <= set(_select(contacts, config=CONFIG, seed=s)) for s in range(20))
 
 
 @pytest.mark.parametrize("kwargs", [dict(num_keyframes=(3, 2)), dict(tiers={"speed_peak": 1}),
-                                    dict(keep_probability=(1.0, 1.5)), dict(spacing_fraction=2.0),
+                                    dict(budget=(1, 7)), dict(spacing_fraction=2.0),
                                     dict(edge_fraction=0.7), dict(merge_frames=-1)])
 def test_bad_keyframe_config(kwargs):
     with pytest.raises(ConfigError, match=str(list(kwargs)[0])):
