@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from sketch2colab.storyboard.types import Camera
 
 _MIN_DEPTH = 1e-6
-_SCORE_STRIDE = 4  # frames between those whose extent scores a candidate view
+_SCORE_STRIDE = 8  # frames between those whose extent scores a candidate view
 _UP = np.array([0.0, 1.0, 0.0])
 
 
@@ -271,7 +271,7 @@ def _framed_points(clip: MotionClip, stride: int) -> np.ndarray:
 def _best_view(clip: MotionClip, extrinsics: np.ndarray, config: CameraConfig,
                keyframes: np.ndarray | None) -> int:
     """Index of the candidate (extrinsics (V, 4, 4)) with the largest mean, over keyframes, of
-    the smallest figure height once framed (framing scored on every 4th frame: the choice,
+    the smallest figure height once framed (framing scored on every 8th frame: the choice,
     not the final framing, rests on it)."""
     rot, trans = extrinsics[:, :3, :3], extrinsics[:, :3, 3]
     plane = _image_plane(rot, trans, _framed_points(clip, _SCORE_STRIDE), config.model)  # (V, 2, P)

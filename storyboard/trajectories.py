@@ -141,27 +141,23 @@ def arc_length_frames(tracks: np.ndarray, intervals: np.ndarray, spacing: float
         each track's vertices, which come in track order.
     """
     num, num_frames = tracks.shape[:2]
-    step = np.sqrt(((tracks[:, 1:] - tracks[:, :-1]) ** 2).sum(-1))                 # (T, N - 1)
-    arc = np.concatenate([np.zeros((num, 1)), np.cumsum(step, 1)], 1)             # (T, N)
-    beg, end = np.asarray(intervals, np.int64).T
+    diff = tracks[:, 1:] - tracks[:, :-1]
+    arc = np.zeros((num, num_frames))                                            # (T, N)
+    np.cumsum(np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2), axis=1, out=arc[:, 1:])
     rows = np.arange(num)
+    beg, end = np.asarray(intervals, np.int64).T
     base, total = arc[rows, beg], arc[rows, end] - arc[rows, beg]
-    pieces = np.maximum(1, np.ceil(total / spacing - 1e-9)).astype(np.int64)      # (T,)
+    pieces = np.maximum(1, np.ceil(total / spacing - 1e-9)).astype(np.int64)     # (T,)
     counts = pieces + 1
-    owner = np.repeat(rows, counts)                                               # (L,)
-    index = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    target = base[owner] + total[owner] * index / pieces[owner]
-    # one search over all tracks: track t's arc shifted by t · (longest arc + 1) keeps the
-    # keys increasing from track to track
-    shift = (arc[:, -1].max(initial=0.0) + 1.0) * rows
-    keys = (arc + shift[:, None]).ravel()
-    found = np.searchsorted(keys, target + shift[owner], side="left") - owner * num_frames
-    found = np.minimum(np.maximum(found, beg[owner] + 1), end[owner])             # arc[f-1] < target <= arc[f]
-    length = step[owner, np.maximum(found - 1, 0)] if num_frames > 1 else np.zeros(len(owner))
-    below = arc[owner, found - 1] if num_frames > 1 else np.zeros(len(owner))
-    frac = np.divide(target - below, length, out=np.ones_like(target), where=length > 0)
-    frames = found - 1 + np.minimum(np.maximum(frac, 0.0), 1.0)
     first = np.cumsum(counts) - counts
+    owner = np.repeat(rows, counts)                                              # (L,)
+    target = base[owner] + (total / pieces)[owner] * (np.arange(counts.sum()) - first[owner])
+    # Invert each track's arc length (linear between frames) with one np.interp: track t's
+    # arc is shifted by t · (longest arc + 1), so the keys increase from track to track.
+    # A zero-length step repeats a key; no target falls strictly inside one.
+    shift = (arc[:, -1].max(initial=0.0) + 1.0) * rows
+    frames = np.interp(target + shift[owner], (arc + shift[:, None]).ravel(),
+                       np.tile(np.arange(num_frames, dtype=np.float64), num))
     frames[first], frames[first + counts - 1] = beg, end
     return frames, counts
 

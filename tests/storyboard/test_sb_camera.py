@@ -89,14 +89,14 @@ def test_kept_view_is_the_best_candidate():
     frames = np.array([5, 30, 55])
     config = CameraConfig(views=6)
     camera = fit_camera_to_clip(clip, config, np.random.default_rng(4), frames)
-    # re-derive every candidate from the same draws; the choice frames every 4th frame
+    # re-derive every candidate from the same draws; the choice frames every 8th frame
     rng = np.random.default_rng(4)
     facing = pair_facing(clip.positions, rng)
     elevation = np.deg2rad(rng.uniform(15.0, 30.0, 6))
     offset = rng.uniform(-1.0, 1.0, 6)
     azimuth = np.arctan2(facing[0], facing[1]) + np.sign(offset) * np.deg2rad(20.0 + np.abs(offset) * 40.0)
     points = np.concatenate([clip.positions.reshape(-1, 3), clip.object_anchors.reshape(-1, 3)])
-    sparse = np.concatenate([clip.positions[:, ::4].reshape(-1, 3), clip.object_anchors[:, ::4].reshape(-1, 3)])
+    sparse = np.concatenate([clip.positions[:, ::8].reshape(-1, 3), clip.object_anchors[:, ::8].reshape(-1, 3)])
     centre = (points.min(0) + points.max(0)) / 2
     radius = max(np.linalg.norm(points - centre, axis=1).max(), 0.5)
     scores, extrinsics = [], []
