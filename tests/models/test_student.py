@@ -39,7 +39,9 @@ def test_guided_velocity_with_weight_one_is_conditional():
         v = student.velocity(z, t, cond, mask, pi)
         assert torch.allclose(student.guided_velocity(z, t, cond, mask, pi, None, 1.0), v)
         u = student.velocity(z, t, None, mask, pi)
-        assert torch.allclose(student.guided_velocity(z, t, cond, mask, pi, None, 2.0), u + 2.0 * (v - u), atol=1e-5)
+        # float32: the conditional half of the batch-of-4 pass differs from this batch-of-2
+        # pass by ~1e-5 (1.3e-5 with 8 trajectory joints per human), doubled by ω = 2
+        assert torch.allclose(student.guided_velocity(z, t, cond, mask, pi, None, 2.0), u + 2.0 * (v - u), atol=1e-4)
 
 
 def test_phase1_loss_learns_a_fixed_batch_and_reports_both_terms():
