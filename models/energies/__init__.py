@@ -4,7 +4,7 @@ Each energy is a pure function returning one value per clip (B,); weights are ap
 in :func:`total_energy`. Module by role:
 
     config               EnergyConfig (all constants of S14–S52)
-    normalization        s_3D, s_2D, active-element means, ν(k)            (S1, S2.5.1)
+    normalization        s_3D, scale guards, active-element means, ν(k)    (S1, S2.5.1)
     gates                time / path / quality gates, SG_7, λ^2D           (S14–S19)
     polyline             soft polyline distance                             (S20, S21)
     keyframe_trajectory  E_key^2D, E_key^3D, E_tr^2D, E_tr^3D               (S22–S25)
@@ -31,7 +31,7 @@ from sketch2colab.models.energies.keyframe_trajectory import (
     trajectory_activity, trajectory_energy_2d, trajectory_energy_3d,
 )
 from sketch2colab.models.energies.normalization import (
-    active_mean, keyframe_frame_index, safe_norm, scale_2d, scale_3d,
+    active_mean, guard_scale, keyframe_frame_index, safe_norm, scale_3d,
 )
 from sketch2colab.models.energies.penetration import penetration_energy, sample_object_surface
 from sketch2colab.models.energies.physics import (
@@ -50,11 +50,11 @@ __all__ = [
     "SDFGrid", "TERM_NAMES", "TimeWeights", "active_mean", "capsule_axis_samples",
     "capsule_body_sdf", "clip_per_clip_norm", "contact_energy", "ctmc_contact_gate", "exact_vjp",
     "foot_skating_energy", "gather_keyframe_joints", "gather_trajectory_joints", "grid_sdf",
-    "ground_energy", "ground_sdf", "huber", "joint_anchor_distances", "joint_joint_distances",
+    "ground_energy", "ground_sdf", "guard_scale", "huber", "joint_anchor_distances", "joint_joint_distances",
     "joint_surface_distances", "keyframe_energy_2d", "keyframe_energy_3d", "keyframe_frame_index",
     "keyframe_quality_gate", "keyframe_weights_2d", "object_sdf", "path_gate",
     "penetration_energy", "point_segment_distances", "project_clip_points", "raw_guidance",
-    "safe_norm", "sample_object_surface", "savgol_smooth", "scale_2d", "scale_3d",
+    "safe_norm", "sample_object_surface", "savgol_smooth", "scale_3d",
     "sdf_grids_from_records", "smoothness_energy", "soft_polyline_distance", "spacing_energy",
     "time_gate", "time_weights", "total_energy", "trajectory_activity", "trajectory_energy_2d",
     "trajectory_energy_3d", "trajectory_quality_gate", "trajectory_weights_2d", "world_to_object",

@@ -32,8 +32,9 @@ class EnergyConfig:
         lambda_int: constant weight of E_int in the total; (S50)–(S52) schedule no
             interaction weight (ours: 1).
         max_guidance_norm: clip of ‖u_raw‖₂ per clip (S36).
-        min_arc_length: floor on a polyline's normalised arc length L in (S20) so a
-            single-dot stroke stays finite (ours).
+        min_arc_length: floor on the normalised arc length L of (S20) in E_tr^2D, in s_2D
+            units (ours; see :mod:`.polyline`).
+        min_arc_length_3d: the same floor in E_tr^3D, in s_3D units (ours).
         capsule_samples: axis samples per bone of the capsule body (S30) (ours).
     """
 
@@ -61,12 +62,13 @@ class EnergyConfig:
     lambda_phys_max: float = 0.1
     lambda_int: float = 1.0
     max_guidance_norm: float = 5.0
-    min_arc_length: float = 1e-6
+    min_arc_length: float = 0.05
+    min_arc_length_3d: float = 1.0
     capsule_samples: int = 3
 
     def __post_init__(self) -> None:
         positive = ("tau_seg", "sigma_k_frames", "sigma_n", "sigma_cyc", "sigma_lift3d", "delta",
-                    "eps_z", "eps_v", "max_guidance_norm", "min_arc_length")
+                    "eps_z", "eps_v", "max_guidance_norm", "min_arc_length", "min_arc_length_3d")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")

@@ -18,9 +18,10 @@ import torch.nn.functional as F
 from scipy.signal import savgol_coeffs
 
 from sketch2colab.models.energies.config import DEFAULT_CONFIG, EnergyConfig
-from sketch2colab.models.energies.normalization import safe_norm
+from sketch2colab.models.energies.normalization import guard_scale, safe_norm
 from sketch2colab.models.energies.sketch_plane import Projection, project_clip_points
 from sketch2colab.storyboard.camera import project_points
+from sketch2colab.storyboard.scales import MIN_S_2D
 
 _PAD_MODES = {"mirror": "reflect", "nearest": "replicate"}
 
@@ -74,7 +75,7 @@ def keyframe_quality_gate(lifted_keyposes: torch.Tensor | None, keyposes_2d: tor
         lifted_keyposes: (B, K, H, 22, 3) lifted 3D keyposes (metres), or None when lift
             quality is unavailable (gate = 1).
         keyposes_2d: (B, K, H, 22, 2) sketched keyposes K_2D, pixels.
-        s_2d: (B,) pixels.
+        s_2d: (B,) pixels (raised to ``storyboard.scales.MIN_S_2D``).
         intrinsics, world_to_camera: (B, 3, 3), (B, 4, 4) sketch camera.
         cfg: supplies σ_cyc.
         projection: Π_cam.
@@ -85,7 +86,8 @@ def keyframe_quality_gate(lifted_keyposes: torch.Tensor | None, keyposes_2d: tor
     if lifted_keyposes is None:
         return torch.ones_like(keyposes_2d[..., 0])
     reprojected = project_clip_points(lifted_keyposes, intrinsics, world_to_camera, projection)
-    error = safe_norm(reprojected - keyposes_2d) / s_2d.view(-1, 1, 1, 1)  # e^cyc, (B, K, H, 22)
+    scale = guard_scale(s_2d, MIN_S_2D).view(-1, 1, 1, 1)
+    error = safe_norm(reprojected - keyposes_2d) / scale  # e^cyc, (B, K, H, 22)
     return torch.exp(-error.square() / (2.0 * cfg.sigma_cyc**2))
 
 

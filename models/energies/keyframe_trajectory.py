@@ -20,10 +20,11 @@ from __future__ import annotations
 import torch
 
 from sketch2colab.models.energies.config import DEFAULT_CONFIG, EnergyConfig
-from sketch2colab.models.energies.normalization import active_mean, keyframe_frame_index
+from sketch2colab.models.energies.normalization import active_mean, guard_scale, keyframe_frame_index
 from sketch2colab.models.energies.polyline import soft_polyline_distance
 from sketch2colab.models.energies.sketch_plane import Projection, project_clip_points
 from sketch2colab.storyboard.camera import project_points
+from sketch2colab.storyboard.scales import MIN_S_2D
 
 
 def gather_keyframe_joints(positions: torch.Tensor, locations: torch.Tensor) -> torch.Tensor:
@@ -92,7 +93,7 @@ def keyframe_energy_2d(positions: torch.Tensor, keyposes_2d: torch.Tensor,
         keyframe_mask: (B, K) bool.
         joint_mask: (B, K, H, 22) bool χ.
         weights: (B, K, H, 22) λ_key^2D (S18).
-        s_2d: (B,) pixels.
+        s_2d: (B,) pixels (raised to ``storyboard.scales.MIN_S_2D``).
         intrinsics, world_to_camera: (B, 3, 3), (B, 4, 4).
         projection: Π_cam.
 
@@ -101,7 +102,7 @@ def keyframe_energy_2d(positions: torch.Tensor, keyposes_2d: torch.Tensor,
     """
     at_keys = gather_keyframe_joints(positions, locations)  # (B, K, H, 22, 3)
     projected = project_clip_points(at_keys, intrinsics, world_to_camera, projection)
-    residual = (projected - keyposes_2d) / s_2d.view(-1, 1, 1, 1, 1)
+    residual = (projected - keyposes_2d) / guard_scale(s_2d, MIN_S_2D).view(-1, 1, 1, 1, 1)
     active = joint_mask & keyframe_mask[..., None, None]
     return active_mean(weights * residual.square().sum(-1), active)
 
@@ -142,7 +143,7 @@ def trajectory_energy_2d(positions: torch.Tensor, joints: torch.Tensor,
         intervals: (B, H, Jt, 2) active intervals.
         trajectory_mask: (B, H, Jt) bool.
         weights: (B, H, Jt, N) λ_tr^2D (S19).
-        s_2d: (B,) pixels.
+        s_2d: (B,) pixels (raised to ``storyboard.scales.MIN_S_2D``).
         intrinsics, world_to_camera: (B, 3, 3), (B, 4, 4).
         cfg: supplies τ_seg and the arc-length floor.
         projection: Π_cam.
@@ -152,8 +153,8 @@ def trajectory_energy_2d(positions: torch.Tensor, joints: torch.Tensor,
     """
     paths = gather_trajectory_joints(positions, joints)  # (B, H, Jt, N, 3)
     projected = project_clip_points(paths, intrinsics, world_to_camera, projection)
-    dist = soft_polyline_distance(projected, polylines, segment_mask, s_2d, cfg.tau_seg,
-                                  cfg.min_arc_length)  # (B, H, Jt, N)
+    dist = soft_polyline_distance(projected, polylines, segment_mask, guard_scale(s_2d, MIN_S_2D),
+                                  cfg.tau_seg, cfg.min_arc_length)  # (B, H, Jt, N)
     active = trajectory_activity(intervals, trajectory_mask, segment_mask, positions.shape[2])
     return active_mean(weights * dist.square(), active)
 
@@ -171,13 +172,13 @@ def trajectory_energy_3d(positions: torch.Tensor, joints: torch.Tensor,
         segment_mask: (B, H, Jt, V − 1) bool, valid segments of ``lifted_paths``.
         intervals, trajectory_mask: as in :func:`trajectory_energy_2d`.
         s_3d: (B,) metres.
-        cfg: supplies τ_seg and the arc-length floor.
+        cfg: supplies τ_seg and the 3D arc-length floor.
 
     Returns:
         (B,) energy.
     """
     paths = gather_trajectory_joints(positions, joints)  # (B, H, Jt, N, 3)
     dist = soft_polyline_distance(paths, lifted_paths, segment_mask, s_3d, cfg.tau_seg,
-                                  cfg.min_arc_length)
+                                  cfg.min_arc_length_3d)
     active = trajectory_activity(intervals, trajectory_mask, segment_mask, positions.shape[2])
     return active_mean(dist.square(), active)

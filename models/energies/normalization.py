@@ -2,6 +2,9 @@
 
 Every 3D distance is divided by ``s_3d``, every 2D distance by ``s_2d``, and every energy sum
 by its number of active elements Z (clamped to >= 1 so a clip without constraints gives 0).
+s_2D has one implementation, :func:`sketch2colab.storyboard.scales.s_2d`: the storyboard
+stores it and the energies read it from there (``GuidanceTargets.s_2d``); s_3D of decoded
+motion is :func:`scale_3d` here, the batched form of ``storyboard.scales.s_3d``.
 
 Axis order everywhere (DESIGN.md): batch B, human H, frame N, joint J, coordinate.
 Frames are 0-based in code: paper frame n ∈ {1..N} is index ``n - 1``.
@@ -59,26 +62,21 @@ def scale_3d(positions: torch.Tensor) -> torch.Tensor:
     return lengths.flatten(1).mean(1)
 
 
-def scale_2d(keyposes_2d: torch.Tensor, keypose_mask: torch.Tensor,
-             stroke_vertices: torch.Tensor, vertex_mask: torch.Tensor) -> torch.Tensor:
-    """s_2D: diagonal of the tight box over annotated 2D joints and stroke vertices (S2.5.1).
+def guard_scale(scale: torch.Tensor, floor: float) -> torch.Tensor:
+    """A per-clip scale s_2D or s_3D raised to at least ``floor``, for dividing by.
+
+    ``storyboard.scales`` never returns less than the floor; this guards scales from elsewhere
+    (a stored or hand-made s = 0 would make every normalised distance inf and, although the
+    energy is 0 when nothing is annotated, its gradient NaN).
 
     Args:
-        keyposes_2d: (B, K, H, 22, 2) pixels.
-        keypose_mask: (B, K, H, 22) bool, annotated (visible, non-padding) joints.
-        stroke_vertices: (B, H, Jt, V, 2) pixels.
-        vertex_mask: (B, H, Jt, V) bool, real (non-padding) vertices.
+        scale: (B,) pixels or metres.
+        floor: the smallest scale allowed, same units.
 
     Returns:
-        (B,) pixels; 0 for a clip with no annotated point.
+        (B,) scales >= floor.
     """
-    points = torch.cat([keyposes_2d.flatten(1, -2), stroke_vertices.flatten(1, -2)], 1)  # (B, P, 2)
-    mask = torch.cat([keypose_mask.flatten(1), vertex_mask.flatten(1)], 1)[..., None]  # (B, P, 1)
-    inf = torch.finfo(points.dtype).max
-    lo = torch.where(mask, points, torch.full_like(points, inf)).amin(1)  # (B, 2)
-    hi = torch.where(mask, points, torch.full_like(points, -inf)).amax(1)
-    extent = torch.where(mask.any(1), hi - lo, torch.zeros_like(hi))
-    return safe_norm(extent)
+    return scale.clamp_min(floor)
 
 
 def keyframe_frame_index(locations: torch.Tensor, num_frames: int) -> torch.Tensor:

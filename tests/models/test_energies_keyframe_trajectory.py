@@ -94,7 +94,13 @@ def test_trajectory_energy_3d_hand_computed_and_interval_masking():
     positions = b["positions"].clone()
     positions[0, 0, 0, 0] = (path[0] + path[1]) / 2 + offset  # 2 cm off the segment's middle
     expected = (0.02 / seg.norm().item()) ** 2  # d_s = (0.02/s)/(|seg|/s); one active element
-    assert _tr3d(b, positions, EnergyConfig(tau_seg=1e-8)).item() == pytest.approx(expected)
+    printed = EnergyConfig(tau_seg=1e-8, min_arc_length_3d=1e-6)  # L as printed in (S20)
+    assert _tr3d(b, positions, printed).item() == pytest.approx(expected)
+    # the default floors L at 1 s_3D: this 3 cm path is shorter, so d_s = (0.02/s_3D) / 1
+    s_3d = b["s_3d"].item()
+    assert seg.norm().item() < s_3d
+    floored = (0.02 / s_3d) ** 2
+    assert _tr3d(b, positions, EnergyConfig(tau_seg=1e-8)).item() == pytest.approx(floored)
 
 
 def test_batched_equals_per_clip_loop():
@@ -177,10 +183,16 @@ def test_trajectory_energy_2d_hand_computed():
 
 
 def test_trajectory_energy_2d_two_segment_soft_min_hand_computed():
-    # add the segment (376, 286)-(376, 486): L = 400 px, the point is 30 and 100 px away
+    # add the segment (376, 286)-(376, 486): L = 400 px. The pelvis projects to (346, 316) px,
+    # 30 px from both segments (d_s = 30/400 each), so the soft minimum over log d_s is
+    # (2 d^(−1/τ))^(−τ) = d · 2^(−τ)
     b = _single_trajectory_batch([[176.0, 286.0], [376.0, 286.0], [376.0, 486.0]], 2, [3.0, 3.0])
     positions = b["positions"].clone()
+    positions[0, 0, 3, 0] = torch.tensor([0.9, 0.4, 1.0], dtype=torch.float64)
+    dist = (30.0 / 400.0) * 2.0 ** -0.02
+    assert _tr2d_weighted(b, positions, 1.0).item() == pytest.approx(dist**2)
+    # 30 px and 100 px away: (d1^(−50) + d2^(−50))^(−0.02), hand-computed in log form
     positions[0, 0, 3, 0] = torch.tensor([0.2, 0.4, 1.0], dtype=torch.float64)
-    d1, d2, tau = 30.0 / 400.0, 100.0 / 400.0, 0.02
-    dist = -tau * math.log(math.exp(-d1 / tau) + math.exp(-d2 / tau))
+    d1, d2 = 30.0 / 400.0, 100.0 / 400.0
+    dist = math.exp(-0.02 * math.log(d1 ** -50 + d2 ** -50))
     assert _tr2d_weighted(b, positions, 1.0).item() == pytest.approx(dist**2)

@@ -6,7 +6,7 @@ import torch
 
 from factories import make_clip
 from sketch2colab.datasets.skeleton import SCALE_BONES
-from sketch2colab.models.energies import active_mean, safe_norm, scale_2d, scale_3d
+from sketch2colab.models.energies import active_mean, guard_scale, safe_norm, scale_3d
 from sketch2colab.storyboard import scales
 
 
@@ -47,35 +47,38 @@ def test_scale_3d_is_the_mean_scale_bone_length():
     assert scale_3d(positions).item() == pytest.approx(0.375)
 
 
-def test_scale_2d_is_the_diagonal_of_the_tight_box():
-    keyposes = torch.zeros(1, 1, 1, 22, 2, dtype=torch.float64)
-    keyposes[0, 0, 0, 3] = _t([10.0, 20.0])
-    keyposes[0, 0, 0, 4] = _t([40.0, 60.0])
-    keyposes[0, 0, 0, 5] = _t([-500.0, -500.0])  # not annotated: ignored
-    joint_mask = torch.zeros(1, 1, 1, 22, dtype=torch.bool)
-    joint_mask[0, 0, 0, [3, 4]] = True
-    strokes = _t([[[[70.0, 30.0], [999.0, 999.0]]]])  # (B, H, Jt, V, 2), second vertex padding
-    vertex_mask = torch.tensor([[[[True, False]]]])
+def test_s_2d_is_the_diagonal_of_the_tight_box_over_annotated_points():
+    keyposes = np.zeros((1, 1, 22, 2))
+    keyposes[0, 0, 3] = [10.0, 20.0]
+    keyposes[0, 0, 4] = [40.0, 60.0]
+    keyposes[0, 0, 5] = [-500.0, -500.0]  # not annotated: ignored
+    visible = np.zeros((1, 1, 22), bool)
+    visible[0, 0, [3, 4]] = True
+    strokes = [np.array([[70.0, 30.0]])]
     # box x in [10, 70], y in [20, 60] -> diagonal sqrt(60² + 40²)
-    s = scale_2d(keyposes, joint_mask, strokes, vertex_mask)
-    assert s.item() == pytest.approx(float(np.hypot(60.0, 40.0)))
-    empty = scale_2d(keyposes, torch.zeros_like(joint_mask), strokes, torch.zeros_like(vertex_mask))
-    assert empty.item() == 0.0
+    assert scales.s_2d(keyposes, visible, strokes) == pytest.approx(float(np.hypot(60.0, 40.0)))
 
 
-def test_scales_agree_with_the_storyboard_stage_and_batch_like_loops():
+def test_s_2d_ignores_invisible_joints_even_when_none_is_visible():
+    # one implementation: no joint visible -> only the strokes count (the undrawn joints of a
+    # hand-drawn frame are stored as (0, 0) and must not stretch the box to the origin)
+    keyposes = np.zeros((2, 2, 22, 2))
+    strokes = [np.array([[100.0, 100.0], [130.0, 140.0]])]
+    assert scales.s_2d(keyposes, np.zeros((2, 2, 22), bool), strokes) == pytest.approx(50.0)
+    # nothing annotated, or every point on one pixel: the 1 px floor
+    assert scales.s_2d(keyposes, np.zeros((2, 2, 22), bool), []) == scales.MIN_S_2D == 1.0
+    assert scales.s_2d(keyposes, np.ones((2, 2, 22), bool), []) == 1.0
+
+
+def test_guard_scale_keeps_positive_scales_and_raises_zero():
+    s = _t([0.0, 0.5, 480.0])
+    assert guard_scale(s, 1.0).tolist() == [1.0, 1.0, 480.0]
+
+
+def test_scale_3d_agrees_with_the_storyboard_stage_and_batches_like_a_loop():
     clips = [make_clip(num_frames=6, seed=s) for s in range(3)]
     positions = torch.tensor(np.stack([c.positions for c in clips]))
     batched = scale_3d(positions)
     for i, clip in enumerate(clips):
         assert batched[i].item() == pytest.approx(scales.s_3d(clip.positions))
         assert scale_3d(positions[i:i + 1]).item() == pytest.approx(batched[i].item())
-    rng = np.random.default_rng(0)
-    keyposes = rng.uniform(0, 512, size=(3, 2, 2, 22, 2))
-    visible = rng.random((3, 2, 2, 22)) < 0.8
-    strokes = rng.uniform(0, 512, size=(3, 2, 1, 5, 2))
-    s = scale_2d(torch.tensor(keyposes), torch.tensor(visible), torch.tensor(strokes),
-                 torch.ones(3, 2, 1, 5, dtype=torch.bool))
-    for i in range(3):
-        expected = scales.s_2d(keyposes[i], visible[i], list(strokes[i].reshape(-1, 5, 2)))
-        assert s[i].item() == pytest.approx(expected)

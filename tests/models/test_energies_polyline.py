@@ -37,15 +37,37 @@ def test_single_segment_soft_distance_is_normalised_by_arc_length():
     assert dist.item() == pytest.approx(0.2)
 
 
-def test_two_segment_logsumexp_hand_computed():
-    # L = 20; point at distances 2 and 6 -> d = 0.1, 0.3; dist = -τ log(e^{-5} + e^{-15})
+def test_two_segment_soft_min_over_log_distances_hand_computed():
+    # L = 20; point at distances 2 and 6 -> d = 0.1, 0.3; dist = exp(−τ log(d1^−50 + d2^−50))
     vertices = _t([[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]])
-    x = _t([[[4.0, 2.0]]])
-    dist = soft_polyline_distance(x, vertices, torch.tensor([[True, True]]), _t([1.0]), 0.02)
-    assert dist.item() == pytest.approx(-0.02 * math.log(math.exp(-5) + math.exp(-15)))
+    mask = torch.tensor([[True, True]])
+    dist = soft_polyline_distance(_t([[[4.0, 2.0]]]), vertices, mask, _t([1.0]), 0.02)
+    assert dist.item() == pytest.approx(math.exp(-0.02 * math.log(0.1 ** -50 + 0.3 ** -50)))
+    # equidistant from both segments (2 px from each near the corner): d · 2^(−τ)
+    dist = soft_polyline_distance(_t([[[8.0, 2.0]]]), vertices, mask, _t([1.0]), 0.02)
+    assert dist.item() == pytest.approx(0.1 * 2.0 ** -0.02)
 
 
-def test_soft_min_is_below_exact_and_converges_as_tau_goes_to_zero():
+@pytest.mark.parametrize("segments", [10, 40, 120])
+def test_zero_on_a_straight_stroke_and_growing_off_it(segments):
+    # the printed S21 is −0.014 to −0.035 on such a 300 px line and its square is smallest
+    # 4–15 px beside it; the distance here is 0 on the line, positive and increasing off it
+    xs = torch.linspace(0.0, 300.0, segments + 1, dtype=torch.float64)
+    vertices = torch.stack([xs, torch.zeros_like(xs)], -1)[None]
+    mask = torch.ones(1, segments, dtype=torch.bool)
+    along = torch.linspace(0.5, 299.5, 37, dtype=torch.float64)  # many positions on the line
+    offsets = _t([0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 15.0, 30.0])
+    points = torch.stack([along[:, None].expand(-1, 8), offsets.expand(37, -1)], -1)
+    dist = soft_polyline_distance(points.reshape(1, -1, 2), vertices, mask, _t([300.0]), 0.02)
+    dist = dist.reshape(37, 8)
+    assert (dist[:, 0].abs() < 1e-12).all()
+    assert (dist[:, 1:] > 0).all() and (dist[:, 1:].diff(dim=1) > 0).all()
+    exact = offsets / 300.0  # L = 1 in s_2D units
+    assert (dist <= exact + 1e-15).all() and (dist >= exact * segments ** -0.02 - 1e-15).all()
+
+
+def test_bounds_and_convergence_as_tau_goes_to_zero():
+    # min_s d_s · S^(−τ) <= dist <= min_s d_s, → min_s d_s as τ → 0
     gen = torch.Generator().manual_seed(0)
     vertices = torch.rand(3, 9, 2, generator=gen, dtype=torch.float64) * 100
     points = torch.rand(3, 20, 2, generator=gen, dtype=torch.float64) * 100
@@ -57,10 +79,20 @@ def test_soft_min_is_below_exact_and_converges_as_tau_goes_to_zero():
     gaps = []
     for tau in (0.02, 1e-3, 1e-5):
         soft = soft_polyline_distance(points, vertices, mask, scale, tau)
-        assert (soft <= exact + 1e-12).all()
-        assert (soft >= exact - tau * math.log(8) - 1e-12).all()
+        assert (soft <= exact * (1 + 1e-12)).all()
+        assert (soft >= exact * 8 ** -tau * (1 - 1e-12)).all()
         gaps.append((exact - soft).abs().max().item())
     assert gaps[-1] < 1e-4 and gaps[0] > gaps[-1]
+
+
+def test_gradient_is_finite_and_zero_on_the_stroke():
+    vertices = _t([[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]]).requires_grad_()
+    points = _t([[[5.0, 0.0], [10.0, 0.0], [10.0, 5.0], [3.0, 4.0]]]).requires_grad_()
+    dist = soft_polyline_distance(points, vertices, torch.tensor([[True, True]]), _t([1.0]), 0.02)
+    points_grad, vertices_grad = torch.autograd.grad(dist.square().sum(), (points, vertices))
+    assert torch.isfinite(points_grad).all() and torch.isfinite(vertices_grad).all()
+    assert torch.equal(points_grad[0, :3], torch.zeros(3, 2, dtype=torch.float64))
+    assert points_grad[0, 3].norm() > 0
 
 
 def test_breaks_and_padding_are_ignored():
@@ -68,8 +100,12 @@ def test_breaks_and_padding_are_ignored():
     vertices = _t([[[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [30.0, 0.0], [99.0, 99.0]]])
     mask = torch.tensor([[True, False, True, False]])
     x = _t([[[15.0, 0.0]]])  # on the gap: 5 px from both strokes, L = 20
-    soft = soft_polyline_distance(x, vertices, mask, _t([1.0]), tau=1e-6)
-    assert soft.item() == pytest.approx(5.0 / 20.0, abs=1e-4)
+    soft = soft_polyline_distance(x, vertices, mask, _t([1.0]), tau=0.02)
+    assert soft.item() == pytest.approx(5.0 / 20.0 * 2.0 ** -0.02)
+    # a padded copy (more vertices, invalid segments) gives the same distance
+    longer = torch.cat([vertices, _t([[[5.0, 5.0], [7.0, 1.0]]])], 1)
+    padded = torch.cat([mask, torch.tensor([[False, False]])], 1)
+    assert soft_polyline_distance(x, longer, padded, _t([1.0]), tau=0.02).item() == soft.item()
 
 
 def test_empty_polyline_gives_zero_and_degenerate_only_stays_finite():
