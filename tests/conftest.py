@@ -24,3 +24,22 @@ def interhuman_chain(tmp_path_factory):
     from factories import make_training_chain
 
     return make_training_chain(tmp_path_factory.mktemp("interhuman_chain"), sequences=4, source="interhuman")
+
+
+@pytest.fixture(scope="session")
+def ground_truth_clips(tmp_path_factory):
+    """120-frame built-in clips with storyboards, CORE4D and InterHuman formats, built once."""
+    from factories import make_ground_truth_clips
+
+    return make_ground_truth_clips(tmp_path_factory.mktemp("ground_truth_clips"), sequences=3)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Run a test with one intra-op thread (the machine's cores are shared), then restore."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

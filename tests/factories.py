@@ -500,3 +500,37 @@ def make_training_chain(root, sequences: int = 10, clip_frames: int = 120, seed:
         if main(argv) != 0:
             raise RuntimeError(f"s2c {' '.join(argv)} failed")
     return {"motion": motion, "storyboard": sb_dir}
+
+
+def make_ground_truth_clips(root, sequences: int = 3, seed: int = 0) -> dict:
+    """120-frame clips of the built-in generator with their storyboards, per format.
+
+    ``s2c synth --format both`` -> ``s2c ingest --clip-frames 120`` (CORE4D and InterHuman
+    formats) -> the storyboard synthesis of Supp. S4.1 (default config, per-clip seed = index).
+
+    Returns:
+        ``{"core4d" | "interhuman": (clips, storyboards, objects)}``; ``objects`` is the
+        object table by name (empty for InterHuman).
+    """
+    from pathlib import Path
+
+    from sketch2colab.datasets.motion_shards import load_motion_folder, load_motion_objects
+    from sketch2colab.pipelines.cli import main
+    from sketch2colab.storyboard.synthesize import StoryboardConfig, synthesize_storyboard
+
+    root = Path(root)
+    if main(["synth", "--out", str(root / "raw"), "--clips", str(sequences), "--seed", str(seed),
+             "--format", "both"]) != 0:
+        raise RuntimeError("s2c synth failed")
+    out = {}
+    for source in ("core4d", "interhuman"):
+        motion = root / "motion" / source
+        if main(["ingest", "--source", source, "--root", str(root / "raw" / source), "--out",
+                 str(motion), "--clip-frames", "120", "--stride", "120"]) != 0:
+            raise RuntimeError(f"s2c ingest --source {source} failed")
+        clips = list(load_motion_folder(motion))
+        objects = load_motion_objects(motion) if source == "core4d" else {}
+        boards = [synthesize_storyboard(c, {n: objects[n].asset for n in c.object_names},
+                                        StoryboardConfig(), i) for i, c in enumerate(clips)]
+        out[source] = (clips, boards, objects)
+    return out

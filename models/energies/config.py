@@ -36,6 +36,8 @@ class EnergyConfig:
             units (ours; see :mod:`.polyline`).
         min_arc_length_3d: the same floor in E_tr^3D, in s_3D units (ours).
         capsule_samples: axis samples per bone of the capsule body (S30) (ours).
+        pi_detach_iterations: student iterations during which the S45 gate stops the
+            gradient through π_t (the paper's 10k).
     """
 
     tau_seg: float = 0.02
@@ -65,6 +67,7 @@ class EnergyConfig:
     min_arc_length: float = 0.05
     min_arc_length_3d: float = 1.0
     capsule_samples: int = 3
+    pi_detach_iterations: int = 10_000
 
     def __post_init__(self) -> None:
         positive = ("tau_seg", "sigma_k_frames", "sigma_n", "sigma_cyc", "sigma_lift3d", "delta",
@@ -83,6 +86,8 @@ class EnergyConfig:
             raise ValueError(f"sg_order must be in [0, sg_window), got {self.sg_order}")
         if self.sg_edge_mode not in _SG_MODES:
             raise ValueError(f"sg_edge_mode must be one of {_SG_MODES}, got {self.sg_edge_mode!r}")
+        if self.pi_detach_iterations < 0:
+            raise ValueError(f"pi_detach_iterations must be >= 0, got {self.pi_detach_iterations}")
         if self.capsule_samples < 1:
             raise ValueError(f"capsule_samples must be >= 1, got {self.capsule_samples}")
 

@@ -2,9 +2,11 @@
 
 Surfaces and fields (see :mod:`.sdf`):
 
-* humans: ``cfg.capsule_samples`` points along each of the 21 bone axes of the capsule body.
-  A sample c of radius r stands for its cross-section sphere; its signed distance to a field
-  D is taken at the sphere's deepest point, D(c) − r (exact when D is a distance field).
+* humans: ``cfg.capsule_samples`` points along each of the 21 bone axes of the capsule body
+  (:mod:`.body`; the foot capsules taper to the sole so a resting foot is not under the
+  floor). A sample c of radius r stands for its cross-section sphere; its signed distance to
+  a field D is taken at the sphere's deepest point, D(c) − r (exact when D is a distance
+  field).
 * objects: surface points sampled once from each mesh in the object frame
   (:func:`sample_object_surface`) and moved by the object's pose every frame.
 * D_scene = min(ground plane, object SDFs); an object's own SDF is left out for its samples.
@@ -13,7 +15,7 @@ Surfaces and fields (see :mod:`.sdf`):
 
 Z_pen = N · (H · 21 · S + number of real objects · P): every surface sample at every frame.
 
-Both human terms use an exact broadphase (bounding boxes, see :func:`_human_human_total` and
+Both human terms use an exact broadphase (bounding boxes, see :func:`.sdf.body_gaps` and
 :func:`.sdf.nearest_object_sdf`): samples that provably cannot touch a body or an object are
 not measured against it, which leaves the energy and its gradient unchanged (tested against
 the brute force) and makes the usual case of bodies apart cheap.
@@ -27,10 +29,10 @@ import trimesh
 
 from sketch2colab.datasets.rotations import Q2R
 from sketch2colab.models.energies.config import DEFAULT_CONFIG, EnergyConfig
-from sketch2colab.models.energies.normalization import safe_norm
+from sketch2colab.models.energies.body import BONE_RADIUS_LIST
 from sketch2colab.models.energies.sdf import (
-    BONE_RADIUS_LIST, BROADPHASE_SLACK, SDFGrid, capsule_axis_samples, capsule_body_sdf,
-    capsule_sample_radii, ground_sdf, nearest_object_sdf, object_sdf,
+    SDFGrid, body_gaps, capsule_axis_samples, capsule_sample_radii, ground_sdf, max_sample_radii,
+    nearest_object_sdf, object_sdf,
 )
 
 
@@ -70,42 +72,18 @@ def _human_scene_depth(samples: torch.Tensor, radii: torch.Tensor,
                        object_mask: torch.Tensor | None) -> torch.Tensor:
     """Scene SDF (B, H, N, M) at the deepest points of the human samples (B, H, N, M, 3).
 
-    Object SDFs are looked up only within reach of each sample's radius
-    (:func:`.sdf.nearest_object_sdf`); farther objects cannot be the scene's negative minimum.
+    ``radii`` (B, H, 1, M). Object SDFs are looked up only within reach of each sample's
+    largest possible radius (:func:`.sdf.nearest_object_sdf`); farther objects cannot be the
+    scene's negative minimum.
     """
     scene = ground_sdf(samples)
     if grids is not None:
         b, h, n, m, _ = samples.shape
         flat = samples.transpose(1, 2).reshape(b, n, h * m, 3)  # (B, N, H·M, 3)
-        nearest = nearest_object_sdf(flat, object_poses, grids, radii.repeat(h), object_mask)
+        reach = max_sample_radii(m // len(BONE_RADIUS_LIST), samples).repeat(h)  # (H·M,)
+        nearest = nearest_object_sdf(flat, object_poses, grids, reach, object_mask)
         scene = torch.minimum(scene, nearest.reshape(b, n, h, m).transpose(1, 2))  # (B, H, N, M)
     return scene - radii
-
-
-def _human_human_total(samples: torch.Tensor, radii: torch.Tensor, positions: torch.Tensor,
-                       s_3d: torch.Tensor) -> torch.Tensor:
-    """Σ over ordered pairs h ≠ h' of [−(D_body^(h')(c) − r_c)/s_3D]_+² per clip, (B,).
-
-    Exact broadphase: every bone of body h' lies in the axis-aligned box of its joints, so a
-    sample farther than r_c + max r_bone (+ 1 mm slack) from that box is outside body h' and
-    adds 0; only the remaining samples are measured against the 21 bones.
-    """
-    b, h = positions.shape[:2]
-    total = positions.new_zeros(b)
-    reach = radii + max(BONE_RADIUS_LIST) + BROADPHASE_SLACK  # (M,)
-    for shift in range(1, h):  # ordered pairs (h, h + shift mod H); loops over humans only
-        other = positions.roll(shift, dims=1)  # body h + shift for the samples of body h
-        with torch.no_grad():
-            lo, hi = other.amin(3, keepdim=True), other.amax(3, keepdim=True)  # (B, H, N, 1, 3)
-            gap = safe_norm(samples - torch.minimum(torch.maximum(samples, lo), hi))  # (B,H,N,M)
-            near = (gap <= reach).nonzero(as_tuple=True)  # (K,) each: b, h, n, m
-        if near[0].numel() == 0:
-            continue
-        points = samples[near][:, None]  # (K, 1, 3)
-        depth = capsule_body_sdf(points, other[near[:3]])[:, 0] - radii[near[3]]  # (K,)
-        terms = (-depth / s_3d[near[0]]).clamp_min(0.0).square()
-        total = total.index_add(0, near[0], terms)
-    return total
 
 
 def _object_scene_depth(points: torch.Tensor, object_poses: torch.Tensor, grids: SDFGrid,
@@ -128,7 +106,8 @@ def penetration_energy(positions: torch.Tensor, s_3d: torch.Tensor,
                        object_poses: torch.Tensor | None = None,
                        object_points: torch.Tensor | None = None,
                        grids: SDFGrid | None = None, object_mask: torch.Tensor | None = None,
-                       cfg: EnergyConfig = DEFAULT_CONFIG) -> torch.Tensor:
+                       cfg: EnergyConfig = DEFAULT_CONFIG,
+                       human_mask: torch.Tensor | None = None) -> torch.Tensor:
     """E_pen of Eq. (S30): mean squared relative penetration depth over all surface samples.
 
     With no objects (``grids`` None) the scene is the ground plane only (InterHuman).
@@ -141,24 +120,29 @@ def penetration_energy(positions: torch.Tensor, s_3d: torch.Tensor,
         grids: the objects' SDF grids.
         object_mask: (B, O) bool, False for padding objects.
         cfg: supplies λ_hh and the capsule sampling.
+        human_mask: (B, H) bool, real humans (default: all); Z counts only their samples.
 
     Returns:
         (B,) energy.
     """
     b, h, n = positions.shape[:3]
     samples = capsule_axis_samples(positions, cfg.capsule_samples)  # (B, H, N, M, 3)
-    radii = capsule_sample_radii(cfg.capsule_samples, positions)  # (M,)
-    total = _squared_depth(_human_scene_depth(samples, radii, object_poses, grids, object_mask),
-                           s_3d).flatten(1).sum(1)
-    count = torch.full_like(s_3d, float(h * n * samples.shape[3]))
-    if cfg.lambda_hh > 0:
-        total = total + cfg.lambda_hh * _human_human_total(samples, radii, positions, s_3d)
+    radii = capsule_sample_radii(cfg.capsule_samples, positions)[:, :, None]  # (B, H, 1, M)
+    humans = (torch.ones(b, h, dtype=torch.bool, device=positions.device) if human_mask is None
+              else human_mask)
+    scene = _squared_depth(_human_scene_depth(samples, radii, object_poses, grids, object_mask),
+                           s_3d)  # (B, H, N, M)
+    total = torch.where(humans[:, :, None, None], scene, 0.0).flatten(1).sum(1)
+    count = humans.sum(1).to(s_3d.dtype) * n * samples.shape[3]
+    if cfg.lambda_hh > 0 and h > 1:
+        gaps = body_gaps(samples, radii, positions, human_mask=human_mask)  # +inf where apart
+        total = total + cfg.lambda_hh * _squared_depth(gaps, s_3d).flatten(1).sum(1)
     if grids is not None:
         points = _object_world_points(object_poses, object_points)  # (B, O, N, P, 3)
         terms = _squared_depth(_object_scene_depth(points, object_poses, grids, object_mask),
                                s_3d)  # (B, O, N, P)
         real = (torch.ones_like(terms[:, :, 0, 0], dtype=torch.bool) if object_mask is None
                 else object_mask)
-        total = total + (terms * real[:, :, None, None]).flatten(1).sum(1)
+        total = total + torch.where(real[:, :, None, None], terms, 0.0).flatten(1).sum(1)
         count = count + real.sum(1) * n * points.shape[3]
     return total / count.clamp_min(1.0)

@@ -4,7 +4,7 @@ Three fields, all in metres, negative inside:
 
 * the ground plane y = 0 (world frame is Y up, so the paper's height "z" is our y);
 * object SDF grids, sampled trilinearly with ``torch.nn.functional.grid_sample``;
-* a capsule body per human (:data:`BONE_RADII`), since no body mesh is available.
+* a capsule body per human (:mod:`.body`), since no body mesh is available.
 
 SDF grid layout (:class:`SDFGrid`): ``values[b, o, iz, iy, ix]`` is the signed distance at the
 object-frame point ``origin[b, o] + voxel_size[b, o] * (ix, iy, iz)``. Points outside the grid
@@ -24,21 +24,11 @@ import torch.nn.functional as F
 from sketch2colab.datasets.object_table import ObjectRecord
 from sketch2colab.datasets.rotations import Q2R
 from sketch2colab.datasets.skeleton import BONES, JOINT_NAMES
+from sketch2colab.models.energies.body import BONE_RADIUS_LIST, FOOT_BONES, foot_radius_taper, heel_heights
 from sketch2colab.models.energies.normalization import safe_norm
 from sketch2colab.models.energies.polyline import point_segment_distances
 
 BROADPHASE_SLACK = 1e-3  # metres added to broadphase bounds, so rounding never drops a contact
-
-# Capsule radius (metres) of the bone ending at each joint: rough half-thicknesses of the
-# SMPL neutral body, hand-set (not fitted). The root has no bone.
-BONE_RADII: dict[str, float] = {
-    "left_hip": 0.08, "right_hip": 0.08, "spine1": 0.10, "left_knee": 0.07,
-    "right_knee": 0.07, "spine2": 0.10, "left_ankle": 0.05, "right_ankle": 0.05,
-    "spine3": 0.10, "left_foot": 0.03, "right_foot": 0.03, "neck": 0.05, "left_collar": 0.05,
-    "right_collar": 0.05, "head": 0.09, "left_shoulder": 0.05, "right_shoulder": 0.05,
-    "left_elbow": 0.045, "right_elbow": 0.045, "left_wrist": 0.035, "right_wrist": 0.035,
-}
-BONE_RADIUS_LIST: tuple[float, ...] = tuple(BONE_RADII[JOINT_NAMES[c]] for _, c in BONES)
 
 
 class SDFGrid(NamedTuple):
@@ -244,14 +234,39 @@ def capsule_axis_samples(positions: torch.Tensor, samples_per_bone: int) -> torc
     return weights @ positions  # (21·S, 22) @ (..., 22, 3) -> (..., 21·S, 3)
 
 
-def capsule_sample_radii(samples_per_bone: int, like: torch.Tensor) -> torch.Tensor:
-    """(21·S,) radius of each axis sample of :func:`capsule_axis_samples`, metres."""
+def capsule_sample_radii(samples_per_bone: int, positions: torch.Tensor) -> torch.Tensor:
+    """Radius of each axis sample of :func:`capsule_axis_samples`, per human, metres.
+
+    :data:`.body.BONE_RADIUS_LIST` per bone, except the foot bones, whose samples taper to the
+    sole (:func:`.body.foot_radius_taper`) so a foot resting on the floor does not reach
+    below it. The plain foot capsule of the rest table would: its samples near the toe joint
+    (which rests at y = 0) would be up to ``r_foot`` under the floor.
+
+    Args:
+        samples_per_bone: S.
+        positions: (B, H, N, 22, 3) the bodies, for their foot geometry.
+
+    Returns:
+        (B, H, 21·S) bone-major, like the samples.
+    """
+    b, h = positions.shape[:2]
+    radii = torch.tensor(BONE_RADIUS_LIST, dtype=positions.dtype, device=positions.device)
+    radii = radii[:, None].repeat(1, samples_per_bone).repeat(b, h, 1, 1)  # (B, H, 21, S)
+    radii[:, :, list(FOOT_BONES)] = foot_radius_taper(samples_per_bone, heel_heights(positions))
+    return radii.flatten(2)
+
+
+def max_sample_radii(samples_per_bone: int, like: torch.Tensor) -> torch.Tensor:
+    """(21·S,) upper bounds of :func:`capsule_sample_radii` (the untapered table), metres."""
     radii = torch.tensor(BONE_RADIUS_LIST, dtype=like.dtype, device=like.device)
     return radii.repeat_interleave(samples_per_bone)
 
 
 def capsule_body_sdf(points: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
     """SDF of one capsule body: min over bones of dist(x, bone) − r_bone.
+
+    Every bone has its table radius here, the foot too: the taper of
+    :func:`capsule_sample_radii` shapes the sole against the floor only.
 
     Args:
         points: (..., P, 3) world points, metres.
@@ -265,3 +280,47 @@ def capsule_body_sdf(points: torch.Tensor, positions: torch.Tensor) -> torch.Ten
     radii = torch.tensor(BONE_RADIUS_LIST, dtype=points.dtype, device=points.device)
     dist = point_segment_distances(points, positions[..., parent, :], positions[..., child, :])
     return (dist - radii).amin(-1)  # (..., P, 21) -> (..., P)
+
+
+def body_gaps(points: torch.Tensor, radii: torch.Tensor, positions: torch.Tensor,
+              margin: torch.Tensor | None = None,
+              human_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Gap D_body^(h')(x) − r between spheres on body h and the other bodies h' ≠ h.
+
+    Exact broadphase: every bone of body h' lies in the axis-aligned box of its joints, so a
+    sphere whose centre is farther than r + max r_bone + ``margin`` (+ 1 mm slack) from that
+    box has a gap > ``margin`` to body h' and is not measured (it gets +inf); the others are
+    measured against all 21 bones. Loops over humans only.
+
+    Args:
+        points: (B, H, N, M, 3) sphere centres on each body, metres.
+        radii: (B, H, 1, M) their radii (or broadcastable to (B, H, N, M)), metres.
+        positions: (B, H, N, 22, 3) the bodies.
+        margin: (B,) metres, the largest gap that must be exact (None: 0).
+        human_mask: (B, H) bool, real humans (default: all); a padded human's spheres and
+            body are left out (+inf).
+
+    Returns:
+        (B, H, N, M) min over h' ≠ h of the gaps, metres; exact where <= ``margin``, +inf
+        where provably larger; all +inf for a single human.
+    """
+    b, h = positions.shape[:2]
+    radii = radii.expand(points.shape[:-1])
+    gaps = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
+    reach = radii.detach() + max(BONE_RADIUS_LIST) + BROADPHASE_SLACK  # (B, H, N, M)
+    if margin is not None:
+        reach = reach + margin.detach().view(-1, 1, 1, 1)
+    for shift in range(1, h):  # body h + shift for the spheres of body h
+        other = positions.roll(shift, dims=1)
+        with torch.no_grad():
+            lo, hi = other.amin(3, keepdim=True), other.amax(3, keepdim=True)  # (B, H, N, 1, 3)
+            box_gap = safe_norm(points - torch.minimum(torch.maximum(points, lo), hi))
+            near = box_gap <= reach  # (B, H, N, M)
+            if human_mask is not None:
+                near &= (human_mask & human_mask.roll(shift, dims=1))[:, :, None, None]
+            near = near.nonzero(as_tuple=True)  # (K,) each: b, h, n, m
+        if near[0].numel() == 0:
+            continue
+        gap = capsule_body_sdf(points[near][:, None], other[near[:3]])[:, 0] - radii[near]  # (K,)
+        gaps = gaps.index_put(near, torch.minimum(gaps[near], gap))
+    return gaps

@@ -5,8 +5,9 @@ import torch
 
 from factories import make_energy_batch
 from sketch2colab.models.energies import (
-    EnergyConfig, SDFGrid, contact_energy, ctmc_contact_gate, huber, joint_anchor_distances,
-    joint_joint_distances, joint_surface_distances, spacing_energy, total_energy,
+    EnergyConfig, SDFGrid, contact_energy, ctmc_contact_gate, gate_parameter, huber,
+    joint_anchor_distances, joint_joint_distances, joint_surface_distances, spacing_energy,
+    total_energy,
 )
 
 
@@ -62,12 +63,38 @@ def test_joint_surface_distance_through_the_box_sdf():
 
 def test_ctmc_gate_and_its_use_in_the_total():
     pi = _t([[0.2, 0.5, 0.3], [1.0, 0.0, 0.0]]).requires_grad_()
-    gate = ctmc_contact_gate(pi, 2.0, 4.0)
+    w_cnt, w_hold = gate_parameter(2.0), gate_parameter(4.0)  # softplus(w) = 2, 4
+    gate = ctmc_contact_gate(pi, w_cnt, w_hold, iteration=10_000)
     assert torch.allclose(gate, _t([2.0 * 0.5 + 4.0 * 0.3, 0.0]))
-    assert not ctmc_contact_gate(pi, 2.0, 4.0, detach=True).requires_grad
     terms = {"cnt": _t([1.0, 1.0]), "sp": _t([0.2, 0.2])}
     total = total_energy(terms, _t([0.0, 0.0]), contact_gate=gate)
     assert torch.allclose(total, gate + 0.5 * 0.2)
+
+
+def test_ctmc_gate_weights_stay_non_negative():
+    pi = _t([[0.2, 0.5, 0.3]])
+    raw = _t([-30.0, -5.0]).requires_grad_()  # would be negative weights if used as they are
+    gate = ctmc_contact_gate(pi, raw[0], raw[1], iteration=10_000)
+    assert gate.item() > 0
+    grad, = torch.autograd.grad(gate.sum(), raw)
+    assert (grad > 0).all()  # softplus: a weight pushed low can still grow back (no dead clamp)
+    with pytest.raises(ValueError, match="must be > 0"):
+        gate_parameter(-1.0)
+
+
+def test_ctmc_gate_stops_the_gradient_through_pi_on_the_trainers_schedule():
+    pi = _t([[0.2, 0.5, 0.3]]).requires_grad_()
+    w = gate_parameter(1.0)
+    cfg = EnergyConfig()
+    assert cfg.pi_detach_iterations == 10_000  # the paper's first 10k student iterations
+    for iteration, flows in ((None, False), (0, False), (9_999, False), (10_000, True),
+                             (250_000, True)):
+        gate = ctmc_contact_gate(pi, w, w, iteration=iteration, cfg=cfg)
+        assert gate.requires_grad == flows, iteration
+    early = EnergyConfig(pi_detach_iterations=0)
+    assert ctmc_contact_gate(pi, w, w, iteration=0, cfg=early).requires_grad
+    with pytest.raises(ValueError, match="pi_detach_iterations"):
+        EnergyConfig(pi_detach_iterations=-1)
 
 
 def test_batched_equals_per_clip_loop():
@@ -137,7 +164,8 @@ def test_gradcheck_huber_and_ctmc_gate():
     assert torch.autograd.gradcheck(lambda x: huber(x, 0.02), (r,))
     pi = _t([[0.2, 0.5, 0.3], [0.6, 0.1, 0.3]]).requires_grad_()
     weights = _t([1.5, 0.7]).requires_grad_()
-    assert torch.autograd.gradcheck(lambda p, w: ctmc_contact_gate(p, w[0], w[1]), (pi, weights))
+    assert torch.autograd.gradcheck(
+        lambda p, w: ctmc_contact_gate(p, w[0], w[1], iteration=10_000), (pi, weights))
 
 
 def test_gradcheck_contact_and_spacing_through_pair_distances():

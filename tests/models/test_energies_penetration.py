@@ -202,7 +202,7 @@ def test_gradcheck_sdf_fields():
 def _brute_force_penetration(pos, s_3d, poses, points, grids, cfg=EnergyConfig()):
     """S30 without any broadphase: every sample against every object grid and every bone."""
     samples = capsule_axis_samples(pos, cfg.capsule_samples)  # (B, H, N, M, 3)
-    radii = capsule_sample_radii(cfg.capsule_samples, pos)
+    radii = capsule_sample_radii(cfg.capsule_samples, pos)[:, :, None]  # (B, H, 1, M)
     b, h, n, m, _ = samples.shape
     per_object = object_sdf(samples.transpose(1, 2).reshape(b, n, h * m, 3), poses, grids)
     scene = torch.minimum(samples[..., 1], per_object.amin(1).reshape(b, n, h, m).transpose(1, 2))

@@ -88,10 +88,10 @@ def test_penetration_from_motion_equals_sdf_value_form():
     positions = torch.stack([first, second])[None]  # (1, 2, N, 22, 3)
     samples_per_bone = 2
     samples = capsule_axis_samples(positions, samples_per_bone)  # (1, 2, N, M, 3)
-    radii = capsule_sample_radii(samples_per_bone, samples)
+    radii = capsule_sample_radii(samples_per_bone, positions)[:, :, None]  # (1, 2, 1, M), per body
     scene = (ground_sdf(samples) - radii).transpose(1, 2).flatten(2)  # (1, N, 2M)
-    body = torch.cat([capsule_body_sdf(samples[:, 0], positions[:, 1]) - radii,
-                      capsule_body_sdf(samples[:, 1], positions[:, 0]) - radii], dim=2)  # (1, N, 2M)
+    body = torch.cat([capsule_body_sdf(samples[:, 0], positions[:, 1]) - radii[:, 0],
+                      capsule_body_sdf(samples[:, 1], positions[:, 0]) - radii[:, 1]], dim=2)  # (1, N, 2M)
     from_values = penetration(scene, body)
     from_motion = penetration_from_motion(positions, capsule_samples=samples_per_bone)
     assert float(from_values[0]) > 0.0

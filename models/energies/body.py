@@ -1,0 +1,93 @@
+"""The capsule body and the foot's contact geometry used by the energies (Supp. S2.5.4).
+
+No body mesh is available, so every human is a set of capsules, one per bone of the 22-joint
+skeleton, and its feet touch the floor at sole points derived from the skeleton:
+
+* :data:`BONE_RADII`: the capsule radius of the bone ending at each joint, rough
+  half-thicknesses of the SMPL neutral body, hand-set (not fitted). :data:`JOINT_RADII`: the
+  body's radius at a joint, the largest radius of the bones meeting there (the sphere of the
+  capsule body around the joint; the hand's surface at the wrist, for contact).
+* The floor is where the lowest joint of a sequence rests (ingest puts it at y = 0), which is
+  the toe (foot) joint of a planted foot: a planted toe joint is at height 0 and the sole
+  there is the toe joint itself. The heel's sole point lies :func:`heel_heights` below the
+  ankle: the ankle's height above its toe joint when the foot is flat, i.e. the rest
+  skeleton's vertical ankle→foot offset as a fraction of that bone's length
+  (:data:`HEEL_HEIGHT_FRACTIONS`), times the body's own foot-bone length.
+* The foot bone's capsule tapers to that sole: at a fraction f along ankle → toe its radius
+  is min(r_foot, (1 − f) h_heel), the height of its axis above a flat foot's sole, so a
+  resting foot never reaches below the floor (:func:`foot_radius_taper`).
+
+The heel height is a function of the motion's own foot bones (differentiable, so every
+energy built on it has its exact gradient; the bones are rigid, so in practice it is a
+constant of the body).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sketch2colab.datasets.skeleton import ANKLES, BONES, FEET, JOINT_NAMES, REST_OFFSETS
+from sketch2colab.models.energies.normalization import safe_norm
+
+BONE_RADII: dict[str, float] = {
+    "left_hip": 0.08, "right_hip": 0.08, "spine1": 0.10, "left_knee": 0.07,
+    "right_knee": 0.07, "spine2": 0.10, "left_ankle": 0.05, "right_ankle": 0.05,
+    "spine3": 0.10, "left_foot": 0.03, "right_foot": 0.03, "neck": 0.05, "left_collar": 0.05,
+    "right_collar": 0.05, "head": 0.09, "left_shoulder": 0.05, "right_shoulder": 0.05,
+    "left_elbow": 0.045, "right_elbow": 0.045, "left_wrist": 0.035, "right_wrist": 0.035,
+}
+BONE_RADIUS_LIST: tuple[float, ...] = tuple(BONE_RADII[JOINT_NAMES[c]] for _, c in BONES)
+JOINT_RADII: tuple[float, ...] = tuple(
+    max(BONE_RADII[JOINT_NAMES[c]] for p, c in BONES if j in (p, c)) for j in range(len(JOINT_NAMES)))
+# Ankle height above the toe joint of a flat foot, per unit foot-bone length (left, right).
+HEEL_HEIGHT_FRACTIONS: tuple[float, ...] = tuple(
+    float(-REST_OFFSETS[f, 1] / np.linalg.norm(REST_OFFSETS[f])) for f in FEET)
+FOOT_BONES: tuple[int, ...] = tuple(BONES.index((a, f)) for a, f in zip(ANKLES, FEET))
+
+
+def heel_heights(positions: torch.Tensor) -> torch.Tensor:
+    """h_heel: each foot's ankle height above its sole when flat, metres (module docstring).
+
+    Args:
+        positions: (B, H, N, 22, 3) metres.
+
+    Returns:
+        (B, H, 2) left, right; the frame-mean foot-bone length times
+        :data:`HEEL_HEIGHT_FRACTIONS`.
+    """
+    length = safe_norm(positions[..., list(FEET), :] - positions[..., list(ANKLES), :])
+    fraction = torch.tensor(HEEL_HEIGHT_FRACTIONS, dtype=positions.dtype, device=positions.device)
+    return length.mean(2) * fraction  # (B, H, N, 2) -> (B, H, 2)
+
+
+def sole_heights(positions: torch.Tensor) -> torch.Tensor:
+    """Heights of the four sole points above the floor: heels (ankle − h_heel), toes (foot).
+
+    Args:
+        positions: (B, H, N, 22, 3) metres.
+
+    Returns:
+        (B, H, N, 4) metres, in the order L heel, R heel, L toe, R toe; 0 for a flat foot
+        resting on the floor.
+    """
+    up = positions[..., 1]  # (B, H, N, 22)
+    heels = up[..., list(ANKLES)] - heel_heights(positions)[:, :, None, :]
+    return torch.cat([heels, up[..., list(FEET)]], -1)
+
+
+def foot_radius_taper(samples_per_bone: int, heel: torch.Tensor) -> torch.Tensor:
+    """Radii of the foot bones' axis samples: min(r_foot, (1 − f) h_heel) (module docstring).
+
+    Args:
+        samples_per_bone: S, samples at fractions f = (i + ½)/S from ankle to toe.
+        heel: (..., 2) h_heel of the left and right foot, metres.
+
+    Returns:
+        (..., 2, S) metres.
+    """
+    frac = (torch.arange(samples_per_bone, dtype=heel.dtype, device=heel.device) + 0.5)
+    frac = frac / samples_per_bone  # (S,)
+    base = torch.tensor([BONE_RADIUS_LIST[b] for b in FOOT_BONES], dtype=heel.dtype,
+                        device=heel.device)  # (2,)
+    return torch.minimum(base[:, None], (1.0 - frac) * heel[..., None])
