@@ -12,6 +12,8 @@ in :func:`total_energy`. Module by role:
     body                 capsule radii, sole points of the feet            (S30, S31)
     sdf, penetration     ground / object-grid / capsule SDFs, E_pen        (S30)
     physics              E_foot, E_gnd, E_sm                               (S31–S33)
+    targets              GuidanceTargets from storyboards + object table
+    terms                every term of a decoded motion, per-frame CTMC features
     weights, guidance    λ_r(t), the total, u_raw                          (S50–S52, S36)
 """
 
@@ -48,14 +50,20 @@ from sketch2colab.models.energies.sdf import (
     grid_sdf, object_sdf, sdf_grids_from_records, world_to_object,
 )
 from sketch2colab.models.energies.sketch_plane import project_clip_points
+from sketch2colab.models.energies.targets import (
+    DEFAULT_TARGET_CONFIG, GuidanceTargets, TargetConfig, build_guidance_targets, contact_windows,
+    without_perturbations,
+)
+from sketch2colab.models.energies.terms import energy_terms, frame_features
 from sketch2colab.models.energies.weights import TERM_NAMES, TimeWeights, time_weights, total_energy
 
 __all__ = [
-    "BONE_RADII", "CTMC_STATES", "DEFAULT_CONFIG", "EnergyConfig", "FOOT_CONTACT_JOINTS",
-    "HEEL_HEIGHT_FRACTIONS", "JOINT_RADII", "SDFGrid", "TERM_NAMES", "TimeWeights",
-    "active_mean", "body_gaps", "capsule_axis_samples", "capsule_body_sdf",
-    "capsule_sample_radii", "clip_per_clip_norm", "contact_distances", "contact_energy",
-    "ctmc_contact_gate", "exact_vjp", "foot_skating_energy", "gate_parameter",
+    "BONE_RADII", "CTMC_STATES", "DEFAULT_CONFIG", "DEFAULT_TARGET_CONFIG", "EnergyConfig",
+    "FOOT_CONTACT_JOINTS", "GuidanceTargets", "HEEL_HEIGHT_FRACTIONS", "JOINT_RADII", "SDFGrid", "TERM_NAMES",
+    "TargetConfig", "TimeWeights", "active_mean", "body_gaps", "build_guidance_targets",
+    "capsule_axis_samples", "capsule_body_sdf", "capsule_sample_radii", "clip_per_clip_norm",
+    "contact_distances", "contact_energy", "contact_windows", "ctmc_contact_gate",
+    "energy_terms", "exact_vjp", "foot_skating_energy", "frame_features", "gate_parameter",
     "gather_keyframe_joints", "gather_trajectory_joints", "grid_sdf", "ground_energy",
     "ground_sdf", "guard_scale", "heel_heights", "huber", "joint_anchor_distances",
     "joint_joint_distances", "joint_surface_distances", "keyframe_energy_2d",
@@ -66,5 +74,6 @@ __all__ = [
     "smoothness_energy", "soft_polyline_distance", "sole_heights", "spacing_distances",
     "spacing_energy", "stance_mask", "time_gate", "time_weights", "total_energy",
     "trajectory_activity", "trajectory_energy_2d", "trajectory_energy_3d",
-    "trajectory_quality_gate", "trajectory_weights_2d", "world_to_object",
+    "trajectory_quality_gate", "trajectory_weights_2d", "without_perturbations",
+    "world_to_object",
 ]

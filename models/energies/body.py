@@ -39,7 +39,8 @@ BONE_RADII: dict[str, float] = {
 }
 BONE_RADIUS_LIST: tuple[float, ...] = tuple(BONE_RADII[JOINT_NAMES[c]] for _, c in BONES)
 JOINT_RADII: tuple[float, ...] = tuple(
-    max(BONE_RADII[JOINT_NAMES[c]] for p, c in BONES if j in (p, c)) for j in range(len(JOINT_NAMES)))
+    max(BONE_RADII[JOINT_NAMES[c]] for p, c in BONES if j in (p, c))
+    for j in range(len(JOINT_NAMES)))
 # Ankle height above the toe joint of a flat foot, per unit foot-bone length (left, right).
 HEEL_HEIGHT_FRACTIONS: tuple[float, ...] = tuple(
     float(-REST_OFFSETS[f, 1] / np.linalg.norm(REST_OFFSETS[f])) for f in FEET)

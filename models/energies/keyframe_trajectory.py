@@ -20,7 +20,8 @@ from __future__ import annotations
 import torch
 
 from sketch2colab.models.energies.config import DEFAULT_CONFIG, EnergyConfig
-from sketch2colab.models.energies.normalization import active_mean, guard_scale, keyframe_frame_index
+from sketch2colab.models.energies.normalization import (active_mean, guard_scale,
+                                                        keyframe_frame_index)
 from sketch2colab.models.energies.polyline import soft_polyline_distance
 from sketch2colab.models.energies.sketch_plane import Projection, project_clip_points
 from sketch2colab.storyboard.camera import project_points

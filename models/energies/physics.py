@@ -30,7 +30,7 @@ def _human_rows(mask: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
 
 def stance_mask(positions: torch.Tensor, s_3d: torch.Tensor,
                 cfg: EnergyConfig = DEFAULT_CONFIG) -> torch.Tensor:
-    """The stance indicator of Eq. (S31): ỹ_{n,f} < ε_z and |ṽ^y_{n,f}| < ε_v, without gradient.
+    """The stance indicator of Eq. (S31): ỹ_{n,f} < ε_z and |ṽ^y_{n,f}| < ε_v (no gradient).
 
     ỹ = y/s_3D is the height of f's sole point (:func:`.body.sole_heights`). Deviation: (S31)
     writes the joint height z; for the heel that is the ankle, which never comes within ε_z
@@ -56,7 +56,7 @@ def stance_mask(positions: torch.Tensor, s_3d: torch.Tensor,
 def foot_skating_energy(positions: torch.Tensor, s_3d: torch.Tensor,
                         cfg: EnergyConfig = DEFAULT_CONFIG,
                         human_mask: torch.Tensor | None = None) -> torch.Tensor:
-    """E_foot of Eq. (S31): ‖ṽ^xy‖² during stance (:func:`stance_mask`), Z = foot-time samples.
+    """E_foot of Eq. (S31): ‖ṽ^xy‖² in stance (:func:`stance_mask`), Z = foot-time samples.
 
     The stance indicator is a step function, so it carries no gradient.
 

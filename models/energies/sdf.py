@@ -24,7 +24,8 @@ import torch.nn.functional as F
 from sketch2colab.datasets.object_table import ObjectRecord
 from sketch2colab.datasets.rotations import Q2R
 from sketch2colab.datasets.skeleton import BONES, JOINT_NAMES
-from sketch2colab.models.energies.body import BONE_RADIUS_LIST, FOOT_BONES, foot_radius_taper, heel_heights
+from sketch2colab.models.energies.body import (BONE_RADIUS_LIST, FOOT_BONES, foot_radius_taper,
+                                               heel_heights)
 from sketch2colab.models.energies.normalization import safe_norm
 from sketch2colab.models.energies.polyline import point_segment_distances
 

@@ -128,8 +128,8 @@ def test_body_gaps_broadphase_equals_brute_force_with_gradients():
     radii = torch.tensor(JOINT_RADII, dtype=torch.float64).view(1, 1, 1, 22)
     margin = _t([0.02, 0.02])
     fast = body_gaps(pos, radii, pos, margin)
-    slow = torch.stack([capsule_body_sdf(pos[:, 0], pos[:, 1]), capsule_body_sdf(pos[:, 1], pos[:, 0])],
-                       1) - radii  # (B, H, N, 22)
+    slow = torch.stack([capsule_body_sdf(pos[:, 0], pos[:, 1]),
+                        capsule_body_sdf(pos[:, 1], pos[:, 0])], 1) - radii  # (B, H, N, 22)
     near = slow <= 0.02
     assert near[0].any() and not near[1].any()
     torch.testing.assert_close(fast[near], slow[near])
