@@ -1,67 +1,74 @@
 """A plain per-frame Python-loop implementation of the guidance energies (baseline of energies.py).
 
-The same math as ``sketch2colab.models.energies`` (Supp. S2.5, Eqs. S14–S33, S45, S50–S52),
-written the straightforward way, independently of the library: loops over clips, frames,
-keyframes, trajectories, pairs, humans and objects, vectorised only within one item (the 22
-joints of one pose, the segments of one polyline, the capsule samples of one body). Camera
-projection, quaternion rotation, Savitzky–Golay fit (``numpy.polyfit`` per window) and the
-trilinear SDF lookup are written out here too. Only constants are shared with the library
-(the skeleton's bones and the capsule radii, which define the body model).
+The same math as ``sketch2colab.models.energies`` (Supp. S2.5, Eqs. S14–S33, S45, S50–S52,
+with the library's documented deviations: the soft minimum of S21 over log d_s, floored arc
+lengths, contact and spacing gaps between surfaces, sole points for stance, the foot capsule
+tapered to the sole), written the straightforward way, independently of the library: loops
+over clips, frames, keyframes, trajectories, pairs, humans and objects, vectorised only within
+one item (the 22 joints of a pose, the segments of one polyline, the capsule samples of one
+body). Camera projection, quaternion rotation and the trilinear SDF lookup are written out
+here too. Shared with the library: the inputs (one clip's slice of a ``GuidanceTargets``) and
+the constants that define the body model (skeleton bones, capsule and joint radii, the rest
+skeleton's heel-height fractions).
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
-from sketch2colab.datasets.skeleton import BONES
+from sketch2colab.datasets.skeleton import ANKLES, BONES, FEET
+from sketch2colab.models.energies.body import BONE_RADIUS_LIST, HEEL_HEIGHT_FRACTIONS, JOINT_RADII
 from sketch2colab.models.energies.config import EnergyConfig
-from sketch2colab.models.energies.sdf import BONE_RADIUS_LIST
 
-FEET = (7, 8, 10, 11)  # ankles as heels, feet as toes
 PARENT = [p for p, _ in BONES]
 CHILD = [c for _, c in BONES]
+WRISTS = (20, 21)
+FOOT_BONE_INDEX = [BONES.index((a, f)) for a, f in zip(ANKLES, FEET)]
 
 
-def _segments(polyline: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return polyline[:-1], polyline[1:]
+def _segments(vertices: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    index = valid.nonzero()[:, 0]
+    return vertices[index], vertices[index + 1]
 
 
-def prepare_reference(entries: list[dict], dtype: torch.dtype) -> list[dict]:
-    """Per-clip inputs in plain Python form: lists of items, each with its own small tensors."""
-    tensor = lambda x: torch.tensor(np.asarray(x), dtype=dtype)  # noqa: E731
+def prepare_reference(targets, t: torch.Tensor, occupancy: torch.Tensor, w_cnt: float,
+                      w_hold: float) -> list[dict]:
+    """Per-clip inputs in plain Python form: lists of real items, each with its own tensors."""
     clips = []
-    for e in entries:
-        n = e["gt"]["positions"].shape[1]
+    for b in range(targets.batch_size):
+        humans = [h for h in range(targets.human_mask.shape[1]) if targets.human_mask[b, h]]
+        keyframes = [dict(location=float(targets.locations[b, k]),
+                          keyposes_2d=targets.keyposes_2d[b, k], keyposes_3d=targets.keyposes_3d[b, k],
+                          visible=targets.keypose_mask[b, k])
+                     for k in range(targets.locations.shape[1]) if targets.keyframe_mask[b, k]]
         trajectories = []
-        for t in e["trajectories"]:
-            pieces = [_segments(s) for s in t["strokes"] if len(s) > 1]
-            starts = np.concatenate([a for a, _ in pieces])
-            ends = np.concatenate([b for _, b in pieces])
-            trajectories.append(dict(
-                human=t["human"], joint=t["joint"],
-                begin=int(t["interval"][0]), end=int(t["interval"][1]),
-                starts_2d=tensor(starts), ends_2d=tensor(ends),
-                starts_3d=tensor(t["points_3d"][:-1]), ends_3d=tensor(t["points_3d"][1:]),
-                lifted_frames=np.asarray(t["lifted_frames"], np.float64)))
-        keyframes = [dict(location=float(loc), keyposes_2d=tensor(e["keyposes_2d"][k]),
-                          keyposes_3d=tensor(e["keyposes_3d"][k]),
-                          visible=torch.tensor(e["visibility"][k]))
-                     for k, loc in enumerate(e["locations"])]
-        active = lambda mask: [int(i) for i in np.flatnonzero(mask)]  # noqa: E731
+        for h in humans:
+            for s in range(targets.trajectory_joints.shape[2]):
+                if not targets.trajectory_mask[b, h, s]:
+                    continue
+                starts_2d, ends_2d = _segments(targets.polylines_2d[b, h, s], targets.segments_2d[b, h, s])
+                starts_3d, ends_3d = _segments(targets.paths_3d[b, h, s], targets.segments_3d[b, h, s])
+                trajectories.append(dict(
+                    human=h, joint=int(targets.trajectory_joints[b, h, s]),
+                    begin=int(targets.intervals[b, h, s, 0]), end=int(targets.intervals[b, h, s, 1]),
+                    starts_2d=starts_2d, ends_2d=ends_2d, starts_3d=starts_3d, ends_3d=ends_3d))
+        objects = [] if targets.grids is None else [
+            dict(sdf=targets.grids.values[b, o], origin=targets.grids.origin[b, o],
+                 voxel=float(targets.grids.voxel_size[b, o]), surface=targets.object_points[b, o],
+                 support=[int(a) for a in targets.support_mask[b, o].nonzero()[:, 0]])
+            for o in range(targets.object_mask.shape[1]) if targets.object_mask[b, o]]
+        frames = lambda mask: [int(n) for n in mask.nonzero()[:, 0]]  # noqa: E731
+        contacts = [(h, WRISTS[w], frames(targets.contact_window[b, h, w])) for h in humans
+                    for w in range(2)] if objects and targets.hand_object_contact[b] else []
+        spacing = {h: targets.spacing_active[b, h * 22:(h + 1) * 22].T for h in humans}
         clips.append(dict(
-            num_frames=n, keyframes=keyframes, trajectories=trajectories,
-            intrinsics=tensor(e["intrinsics"]), world_to_camera=tensor(e["world_to_camera"]),
-            s_2d=e["s_2d"], s_3d=e["s_3d"],
-            anchor_pairs=[(h, j, o, a, active(m)) for h, j, o, a, m in e["anchor_pairs"]],
-            surface_pairs=[(h, j, o, active(m)) for h, j, o, m in e["surface_pairs"]],
-            spacing_pairs=[(h, j, h2, j2, active(m)) for h, j, h2, j2, m in e["spacing_pairs"]],
-            objects=[dict(sdf=tensor(o["sdf"]), origin=tensor(o["origin"]), voxel=o["voxel"],
-                          surface=tensor(o["surface"]), support=active(o["support"]))
-                     for o in e["objects"]],
-            t=e["t"], occupancy=tensor(e["occupancy"]), w_cnt=e["w_cnt"], w_hold=e["w_hold"]))
+            num_frames=targets.num_frames, humans=humans, keyframes=keyframes,
+            trajectories=trajectories, intrinsics=targets.intrinsics[b],
+            world_to_camera=targets.world_to_camera[b], s_2d=float(targets.s_2d[b]),
+            s_3d=float(targets.s_3d[b]), objects=objects, contacts=contacts, spacing=spacing,
+            t=float(t[b]), occupancy=occupancy[b], w_cnt=w_cnt, w_hold=w_hold))
     return clips
 
 
@@ -93,21 +100,12 @@ def point_segment(points: torch.Tensor, starts: torch.Tensor, ends: torch.Tensor
 
 
 def soft_distance(point: torch.Tensor, starts: torch.Tensor, ends: torch.Tensor, scale: float,
-                  cfg: EnergyConfig) -> torch.Tensor:
-    """Eqs. (S20)–(S21) for one point and one polyline's segments."""
+                  tau: float, min_arc: float) -> torch.Tensor:
+    """The library's S20–S21 for one point and one polyline: (Σ_s d_s^(−1/τ))^(−τ)."""
     a, b = starts / scale, ends / scale
-    arc = torch.linalg.vector_norm(b - a, dim=-1).sum().clamp_min(cfg.min_arc_length)
+    arc = torch.linalg.vector_norm(b - a, dim=-1).sum().clamp_min(min_arc)
     d = point_segment((point / scale)[None], a, b)[0] / arc
-    return -cfg.tau_seg * torch.logsumexp(-d / cfg.tau_seg, 0)
-
-
-def savgol_at(series: np.ndarray, n: int, window: int, order: int) -> np.ndarray:
-    """SG fit of (N, 3) ``series`` evaluated at frame n ("interp" edges: fit the end window)."""
-    half = window // 2
-    first = min(max(n - half, 0), len(series) - window)
-    x = np.arange(window, dtype=np.float64)
-    coef = np.polyfit(x, series[first:first + window], order)  # (order + 1, 3)
-    return np.array([np.polyval(coef[:, d], n - first) for d in range(3)])
+    return torch.exp(-tau * torch.logsumexp(-torch.log(d) / tau, 0))
 
 
 def trilinear_sdf(points: torch.Tensor, sdf: torch.Tensor, origin: torch.Tensor,
@@ -136,7 +134,7 @@ def huber(r: torch.Tensor, delta: float) -> torch.Tensor:
 def keyframe_terms(pos: torch.Tensor, clip: dict,
                    cfg: EnergyConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """E_key^2D (S22, with S14, S16, S18) and E_key^3D (S23) of one clip."""
-    n_frames = clip["num_frames"]
+    n_frames, s_2d = clip["num_frames"], max(clip["s_2d"], 1.0)
     sigma_k = cfg.sigma_k_frames / n_frames
     sum_2d = sum_3d = pos.new_zeros(())
     count = 0
@@ -144,15 +142,15 @@ def keyframe_terms(pos: torch.Tensor, clip: dict,
         frame = min(max(round(key["location"] * (n_frames - 1) / n_frames), 0), n_frames - 1)
         gate = max(math.exp(-((frame / (n_frames - 1) - other["location"] / n_frames) ** 2)
                             / (2 * sigma_k ** 2)) for other in clip["keyframes"])
-        for h in range(pos.shape[0]):
+        for h in clip["humans"]:
             visible = key["visible"][h]
             target_2d = key["keyposes_2d"][h]
             lifted = project(key["keyposes_3d"][h], clip["intrinsics"], clip["world_to_camera"])
-            cycle = torch.linalg.vector_norm(lifted - target_2d, dim=-1) / clip["s_2d"]
+            cycle = torch.linalg.vector_norm(lifted - target_2d, dim=-1) / s_2d
             quality = torch.exp(-cycle ** 2 / (2 * cfg.sigma_cyc ** 2))
             weight = cfg.lambda_key_2d_bar * gate * quality
             pixels = project(pos[h, frame], clip["intrinsics"], clip["world_to_camera"])
-            err_2d = (((pixels - target_2d) / clip["s_2d"]) ** 2).sum(-1)
+            err_2d = (((pixels - target_2d) / s_2d) ** 2).sum(-1)
             err_3d = (((pos[h, frame] - key["keyposes_3d"][h]) / clip["s_3d"]) ** 2).sum(-1)
             sum_2d = sum_2d + (weight * err_2d)[visible].sum()
             sum_3d = sum_3d + err_3d[visible].sum()
@@ -163,81 +161,102 @@ def keyframe_terms(pos: torch.Tensor, clip: dict,
 
 def trajectory_terms(pos: torch.Tensor, clip: dict,
                      cfg: EnergyConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """E_tr^2D (S24, with S15, S17, S19) and E_tr^3D (S25) of one clip."""
-    n_frames = clip["num_frames"]
+    """E_tr^2D (S24, with S15, S19; g_qual,tr = 1) and E_tr^3D (S25) of one clip."""
+    n_frames, s_2d = clip["num_frames"], max(clip["s_2d"], 1.0)
     sum_2d = sum_3d = pos.new_zeros(())
-    count = 0
+    count_2d = count_3d = 0
     for tr in clip["trajectories"]:
-        lifted = tr["lifted_frames"]
         for n in range(max(tr["begin"], 0), min(tr["end"], n_frames - 1) + 1):
-            residual = np.linalg.norm(lifted[n] - savgol_at(lifted, n, cfg.sg_window, cfg.sg_order))
-            quality = math.exp(-(residual / clip["s_3d"]) ** 2 / (2 * cfg.sigma_lift3d ** 2))
             path = (1 / (1 + math.exp(-(n - tr["begin"]) / cfg.sigma_n))
                     * 1 / (1 + math.exp(-(tr["end"] - n) / cfg.sigma_n)))
             p = pos[tr["human"], n, tr["joint"]]
-            pixel = project(p, clip["intrinsics"], clip["world_to_camera"])
-            d2 = soft_distance(pixel, tr["starts_2d"], tr["ends_2d"], clip["s_2d"], cfg)
-            d3 = soft_distance(p, tr["starts_3d"], tr["ends_3d"], clip["s_3d"], cfg)
-            sum_2d = sum_2d + cfg.lambda_tr_2d_bar * path * quality * d2 ** 2
-            sum_3d = sum_3d + d3 ** 2
-            count += 1
-    count = max(count, 1)
-    return sum_2d / count, sum_3d / count
+            if len(tr["starts_2d"]):
+                pixel = project(p, clip["intrinsics"], clip["world_to_camera"])
+                d2 = soft_distance(pixel, tr["starts_2d"], tr["ends_2d"], s_2d, cfg.tau_seg,
+                                   cfg.min_arc_length)
+                sum_2d, count_2d = sum_2d + cfg.lambda_tr_2d_bar * path * d2 ** 2, count_2d + 1
+            if len(tr["starts_3d"]):
+                d3 = soft_distance(p, tr["starts_3d"], tr["ends_3d"], clip["s_3d"], cfg.tau_seg,
+                                   cfg.min_arc_length_3d)
+                sum_3d, count_3d = sum_3d + d3 ** 2, count_3d + 1
+    return sum_2d / max(count_2d, 1), sum_3d / max(count_3d, 1)
 
 
 def object_frame(points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
     return (points - pose[:3]) @ quaternion_matrix(pose[3:])
 
 
-def interaction_terms(pos: torch.Tensor, anchors: torch.Tensor, poses: torch.Tensor, clip: dict,
+def body_gap(point: torch.Tensor, bones_of: torch.Tensor) -> torch.Tensor:
+    """D_body(x) of a capsule body (22, 3) at points (P, 3): min over bones of dist − r_bone."""
+    radii = torch.tensor(BONE_RADIUS_LIST, dtype=point.dtype)
+    return (point_segment(point, bones_of[PARENT], bones_of[CHILD]) - radii).min(1).values
+
+
+def interaction_terms(pos: torch.Tensor, poses: torch.Tensor, clip: dict,
                       cfg: EnergyConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """E_cnt (S27) and E_sp (S28) of one clip, pair by pair and frame by frame."""
     s = clip["s_3d"]
     contact, count = pos.new_zeros(()), 0
-    for h, j, o, a, frames in clip["anchor_pairs"]:
+    for h, j, frames in clip["contacts"]:
         for n in frames:
-            d = torch.linalg.vector_norm(pos[h, n, j] - anchors[o, n, a])
-            contact, count = contact + huber(d / s - cfg.m_cnt, cfg.delta), count + 1
-    for h, j, o, frames in clip["surface_pairs"]:
-        obj = clip["objects"][o]
-        for n in frames:
-            local = object_frame(pos[h, n, j][None], poses[o, n])
-            d = trilinear_sdf(local, obj["sdf"], obj["origin"], obj["voxel"])[0]
+            gaps = [trilinear_sdf(object_frame(pos[h, n, j][None], poses[o, n]), obj["sdf"],
+                                  obj["origin"], obj["voxel"])[0]
+                    for o, obj in enumerate(clip["objects"])]
+            d = torch.stack(gaps).min() - JOINT_RADII[j]  # gap hand surface – nearest object
             contact, count = contact + huber(d / s - cfg.m_cnt, cfg.delta), count + 1
     spacing, sp_count = pos.new_zeros(()), 0
-    for h, j, h2, j2, frames in clip["spacing_pairs"]:
-        for n in frames:
-            d = torch.linalg.vector_norm(pos[h, n, j] - pos[h2, n, j2])
-            spacing = spacing + huber((cfg.m_sp - d / s).clamp_min(0.0), cfg.delta)
-            sp_count += 1
+    radii = torch.tensor(JOINT_RADII, dtype=pos.dtype)
+    for h, active in clip["spacing"].items():  # active: (N, 22) bool
+        others = [h2 for h2 in clip["humans"] if h2 != h]
+        sp_count += int(active.sum())
+        for n in range(pos.shape[1]) if others else ():
+            if not active[n].any():
+                continue
+            d = torch.stack([body_gap(pos[h, n], pos[h2, n]) for h2 in others]).min(0).values
+            shortfall = (cfg.m_sp - (d - radii) / s).clamp_min(0.0)  # the pose's 22 joints
+            spacing = spacing + huber(shortfall, cfg.delta)[active[n]].sum()
     return contact / max(count, 1), spacing / max(sp_count, 1)
+
+
+def heel_height(pos: torch.Tensor, h: int, side: int) -> torch.Tensor:
+    """h_heel of one foot: its frame-mean ankle–foot length times the rest fraction."""
+    bone = pos[h, :, FEET[side]] - pos[h, :, ANKLES[side]]
+    return torch.linalg.vector_norm(bone, dim=-1).mean() * HEEL_HEIGHT_FRACTIONS[side]
+
+
+def sample_radii(pos: torch.Tensor, h: int, samples: int) -> torch.Tensor:
+    """(21·S,) capsule-sample radii of body h, the foot bones tapered to the sole."""
+    frac = (torch.arange(samples, dtype=pos.dtype) + 0.5) / samples
+    rows = []
+    for bone, radius in enumerate(BONE_RADIUS_LIST):
+        row = torch.full((samples,), radius, dtype=pos.dtype)
+        if bone in FOOT_BONE_INDEX:
+            row = torch.minimum(row, (1 - frac) * heel_height(pos, h, FOOT_BONE_INDEX.index(bone)))
+        rows.append(row)
+    return torch.cat(rows)
 
 
 def penetration_term(pos: torch.Tensor, poses: torch.Tensor, clip: dict,
                      cfg: EnergyConfig) -> torch.Tensor:
     """E_pen (S30) of one clip, frame by frame: capsule-sample spheres and object samples."""
-    s, samples = clip["s_3d"], cfg.capsule_samples
-    radii = torch.tensor(BONE_RADIUS_LIST, dtype=pos.dtype)
-    sample_radii = radii.repeat_interleave(samples)
+    s, samples, humans = clip["s_3d"], cfg.capsule_samples, clip["humans"]
+    radii = {h: sample_radii(pos, h, samples) for h in humans}
     frac = (torch.arange(samples, dtype=pos.dtype) + 0.5) / samples
     total, count = pos.new_zeros(()), 0
     for n in range(pos.shape[1]):
-        bodies = []
-        for h in range(pos.shape[0]):
+        for h in humans:
             start, end = pos[h, n, PARENT], pos[h, n, CHILD]  # (21, 3)
-            bodies.append((start[:, None] + frac[:, None] * (end - start)[:, None]).reshape(-1, 3))
-        for h, points in enumerate(bodies):
+            points = (start[:, None] + frac[:, None] * (end - start)[:, None]).reshape(-1, 3)
             scene = points[:, 1]
             for o, obj in enumerate(clip["objects"]):
                 local = object_frame(points, poses[o, n])
-                lookup = trilinear_sdf(local, obj["sdf"], obj["origin"], obj["voxel"])
-                scene = torch.minimum(scene, lookup)
-            total = total + ((-(scene - sample_radii) / s).clamp_min(0.0) ** 2).sum()
+                scene = torch.minimum(scene, trilinear_sdf(local, obj["sdf"], obj["origin"],
+                                                           obj["voxel"]))
+            total = total + ((-(scene - radii[h]) / s).clamp_min(0.0) ** 2).sum()
             count += len(points)
-            for h2 in range(pos.shape[0]):
+            for h2 in humans:
                 if h2 != h:
-                    to_bones = point_segment(points, pos[h2, n, PARENT], pos[h2, n, CHILD]) - radii
-                    depth = to_bones.min(1).values - sample_radii
+                    depth = body_gap(points, pos[h2, n]) - radii[h]
                     total = total + cfg.lambda_hh * ((-depth / s).clamp_min(0.0) ** 2).sum()
         for o, obj in enumerate(clip["objects"]):
             world = obj["surface"] @ quaternion_matrix(poses[o, n, 3:]).T + poses[o, n, :3]
@@ -254,21 +273,23 @@ def penetration_term(pos: torch.Tensor, poses: torch.Tensor, clip: dict,
 
 def physics_terms(pos: torch.Tensor, rot: torch.Tensor, anchors: torch.Tensor, clip: dict,
                   cfg: EnergyConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """E_foot (S31), E_gnd (S32) and E_sm (S33) of one clip, frame by frame."""
-    s = clip["s_3d"]
-    humans, n_frames = pos.shape[:2]
+    """E_foot (S31, at the sole points), E_gnd (S32) and E_sm (S33) of one clip."""
+    s, n_frames = clip["s_3d"], pos.shape[1]
+    joints = list(ANKLES + FEET)  # heels (ankles), toes (feet)
     foot = ground = smooth = pos.new_zeros(())
     foot_count = ground_count = smooth_count = 0
-    for h in range(humans):
+    for h in clip["humans"]:
+        heel = torch.stack([heel_height(pos, h, 0), heel_height(pos, h, 1)]).detach()
         for n in range(n_frames):
-            feet = pos[h, n, list(FEET)] / s
+            feet = pos[h, n, joints] / s
             ground = ground + ((-feet[:, 1]).clamp_min(0.0) ** 2).sum()
-            ground_count += len(FEET)
+            ground_count += len(joints)
             if n < n_frames - 1:
-                velocity = pos[h, n + 1, list(FEET)] / s - feet
-                stance = (feet[:, 1] < cfg.eps_z) & (velocity[:, 1].abs() < cfg.eps_v)
+                velocity = pos[h, n + 1, joints] / s - feet
+                sole = torch.cat([pos[h, n, list(ANKLES), 1] - heel, pos[h, n, list(FEET), 1]]) / s
+                stance = (sole < cfg.eps_z) & (velocity[:, 1].abs() < cfg.eps_v)
                 foot = foot + ((velocity[:, 0] ** 2 + velocity[:, 2] ** 2) * stance.detach()).sum()
-                foot_count += len(FEET)
+                foot_count += len(joints)
             if 0 < n < n_frames - 1:
                 dp = (pos[h, n + 1] - 2 * pos[h, n] + pos[h, n - 1]) / s
                 dr = rot[h, n + 1] - 2 * rot[h, n] + rot[h, n - 1]
@@ -286,17 +307,19 @@ def reference_clip(motion: dict[str, torch.Tensor], b: int, clip: dict,
                    cfg: EnergyConfig) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """All energies of clip b and its weighted total (S50–S52, S29, S45)."""
     pos, rot = motion["positions"][b], motion["rotations_6d"][b]
-    anchors, poses = motion["anchors"][b], motion["object_poses"][b]
+    anchors, poses = motion["object_anchors"][b], motion["object_poses"][b]
     values = dict(zip(("key_2d", "key_3d"), keyframe_terms(pos, clip, cfg)))
     values.update(zip(("tr_2d", "tr_3d"), trajectory_terms(pos, clip, cfg)))
-    values.update(zip(("cnt", "sp"), interaction_terms(pos, anchors, poses, clip, cfg)))
+    values.update(zip(("cnt", "sp"), interaction_terms(pos, poses, clip, cfg)))
     values["pen"] = penetration_term(pos, poses, clip, cfg)
     values.update(zip(("foot", "gnd", "sm"), physics_terms(pos, rot, anchors, clip, cfg)))
     t = clip["t"]
     lam_key = cfg.lambda_key_max * (1 - t) ** 2
     lam_tr = cfg.lambda_tr_max * 4 * t * (1 - t)
     lam_phys = cfg.lambda_phys_max / (1 + math.exp(-10 * (t - 0.6)))
-    gate = clip["w_cnt"] * clip["occupancy"][1] + clip["w_hold"] * clip["occupancy"][2]
+    softplus = lambda w: math.log1p(math.exp(w))  # noqa: E731  (S45: weights kept >= 0)
+    gate = (softplus(clip["w_cnt"]) * clip["occupancy"][1]
+            + softplus(clip["w_hold"]) * clip["occupancy"][2])
     total = (lam_key * (values["key_2d"] + cfg.lambda_key_3d * values["key_3d"])
              + lam_tr * (values["tr_2d"] + cfg.lambda_tr_3d * values["tr_3d"])
              + cfg.lambda_int * (gate * values["cnt"] + cfg.lambda_sp * values["sp"])
