@@ -33,6 +33,31 @@ def _segments(vertices: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor
     return vertices[index], vertices[index + 1]
 
 
+def _clip_trajectories(targets, b: int, humans: list[int]) -> list[dict]:
+    out = []
+    for h in humans:
+        for s in range(targets.trajectory_joints.shape[2]):
+            if not targets.trajectory_mask[b, h, s]:
+                continue
+            starts_2d, ends_2d = _segments(targets.polylines_2d[b, h, s],
+                                           targets.segments_2d[b, h, s])
+            starts_3d, ends_3d = _segments(targets.paths_3d[b, h, s], targets.segments_3d[b, h, s])
+            out.append(dict(human=h, joint=int(targets.trajectory_joints[b, h, s]),
+                            begin=int(targets.intervals[b, h, s, 0]),
+                            end=int(targets.intervals[b, h, s, 1]), starts_2d=starts_2d,
+                            ends_2d=ends_2d, starts_3d=starts_3d, ends_3d=ends_3d))
+    return out
+
+
+def _clip_objects(targets, b: int) -> list[dict]:
+    if targets.grids is None:
+        return []
+    return [dict(sdf=targets.grids.values[b, o], origin=targets.grids.origin[b, o],
+                 voxel=float(targets.grids.voxel_size[b, o]), surface=targets.object_points[b, o],
+                 support=[int(a) for a in targets.support_mask[b, o].nonzero()[:, 0]])
+            for o in range(targets.object_mask.shape[1]) if targets.object_mask[b, o]]
+
+
 def prepare_reference(targets, t: torch.Tensor, occupancy: torch.Tensor, w_cnt: float,
                       w_hold: float) -> list[dict]:
     """Per-clip inputs in plain Python form: lists of real items, each with its own tensors."""
@@ -40,32 +65,17 @@ def prepare_reference(targets, t: torch.Tensor, occupancy: torch.Tensor, w_cnt: 
     for b in range(targets.batch_size):
         humans = [h for h in range(targets.human_mask.shape[1]) if targets.human_mask[b, h]]
         keyframes = [dict(location=float(targets.locations[b, k]),
-                          keyposes_2d=targets.keyposes_2d[b, k], keyposes_3d=targets.keyposes_3d[b, k],
-                          visible=targets.keypose_mask[b, k])
+                          keyposes_2d=targets.keyposes_2d[b, k],
+                          keyposes_3d=targets.keyposes_3d[b, k], visible=targets.keypose_mask[b, k])
                      for k in range(targets.locations.shape[1]) if targets.keyframe_mask[b, k]]
-        trajectories = []
-        for h in humans:
-            for s in range(targets.trajectory_joints.shape[2]):
-                if not targets.trajectory_mask[b, h, s]:
-                    continue
-                starts_2d, ends_2d = _segments(targets.polylines_2d[b, h, s], targets.segments_2d[b, h, s])
-                starts_3d, ends_3d = _segments(targets.paths_3d[b, h, s], targets.segments_3d[b, h, s])
-                trajectories.append(dict(
-                    human=h, joint=int(targets.trajectory_joints[b, h, s]),
-                    begin=int(targets.intervals[b, h, s, 0]), end=int(targets.intervals[b, h, s, 1]),
-                    starts_2d=starts_2d, ends_2d=ends_2d, starts_3d=starts_3d, ends_3d=ends_3d))
-        objects = [] if targets.grids is None else [
-            dict(sdf=targets.grids.values[b, o], origin=targets.grids.origin[b, o],
-                 voxel=float(targets.grids.voxel_size[b, o]), surface=targets.object_points[b, o],
-                 support=[int(a) for a in targets.support_mask[b, o].nonzero()[:, 0]])
-            for o in range(targets.object_mask.shape[1]) if targets.object_mask[b, o]]
+        objects = _clip_objects(targets, b)
         frames = lambda mask: [int(n) for n in mask.nonzero()[:, 0]]  # noqa: E731
         contacts = [(h, WRISTS[w], frames(targets.contact_window[b, h, w])) for h in humans
                     for w in range(2)] if objects and targets.hand_object_contact[b] else []
-        spacing = {h: targets.spacing_active[b, h * 22:(h + 1) * 22].T for h in humans}
+        spacing = {h: targets.spacing_active[b, h * 22:(h + 1) * 22].T for h in humans}  # (N, 22)
         clips.append(dict(
             num_frames=targets.num_frames, humans=humans, keyframes=keyframes,
-            trajectories=trajectories, intrinsics=targets.intrinsics[b],
+            trajectories=_clip_trajectories(targets, b, humans), intrinsics=targets.intrinsics[b],
             world_to_camera=targets.world_to_camera[b], s_2d=float(targets.s_2d[b]),
             s_3d=float(targets.s_3d[b]), objects=objects, contacts=contacts, spacing=spacing,
             t=float(t[b]), occupancy=occupancy[b], w_cnt=w_cnt, w_hold=w_hold))

@@ -14,6 +14,7 @@ in :func:`total_energy`. Module by role:
     physics              E_foot, E_gnd, E_sm                               (S31–S33)
     targets              GuidanceTargets from storyboards + object table
     terms                every term of a decoded motion, per-frame CTMC features
+    ground_truth         each energy on ground truth vs noisy copies (diagnostics)
     weights, guidance    λ_r(t), the total, u_raw                          (S50–S52, S36)
 """
 
@@ -59,8 +60,8 @@ from sketch2colab.models.energies.weights import TERM_NAMES, TimeWeights, time_w
 
 __all__ = [
     "BONE_RADII", "CTMC_STATES", "DEFAULT_CONFIG", "DEFAULT_TARGET_CONFIG", "EnergyConfig",
-    "FOOT_CONTACT_JOINTS", "GuidanceTargets", "HEEL_HEIGHT_FRACTIONS", "JOINT_RADII", "SDFGrid", "TERM_NAMES",
-    "TargetConfig", "TimeWeights", "active_mean", "body_gaps", "build_guidance_targets",
+    "FOOT_CONTACT_JOINTS", "GuidanceTargets", "HEEL_HEIGHT_FRACTIONS", "JOINT_RADII", "SDFGrid",
+    "TERM_NAMES", "TargetConfig", "TimeWeights", "active_mean", "body_gaps", "build_guidance_targets",
     "capsule_axis_samples", "capsule_body_sdf", "capsule_sample_radii", "clip_per_clip_norm",
     "contact_distances", "contact_energy", "contact_windows", "ctmc_contact_gate",
     "energy_terms", "exact_vjp", "foot_skating_energy", "frame_features", "gate_parameter",

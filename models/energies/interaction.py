@@ -197,6 +197,7 @@ def ctmc_contact_gate(occupancy: torch.Tensor, w_cnt: torch.Tensor | float,
     """
     pi_gradient = iteration is not None and iteration >= cfg.pi_detach_iterations
     pi = occupancy if pi_gradient else occupancy.detach()
+
     def positive(w: torch.Tensor | float) -> torch.Tensor:
         return F.softplus(torch.as_tensor(w, dtype=pi.dtype, device=pi.device))
 

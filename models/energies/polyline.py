@@ -38,20 +38,22 @@ def point_segment_distances(points: torch.Tensor, starts: torch.Tensor,
     """
     x, a = points.unbind(-1), starts.unbind(-1)  # D tensors (..., P) and (..., S)
     along = [b_d - a_d for a_d, b_d in zip(a, ends.unbind(-1))]  # D x (..., S)
-    return _distance_planes([x_d[..., :, None] for x_d in x], [a_d[..., None, :] for a_d in a],
-                            [v[..., None, :] for v in along])
+    return _squared_distance_planes([x_d[..., :, None] for x_d in x],
+                                    [a_d[..., None, :] for a_d in a],
+                                    [v[..., None, :] for v in along]).sqrt()
 
 
-def _distance_planes(x: list[torch.Tensor], a: list[torch.Tensor],
-                     along: list[torch.Tensor]) -> torch.Tensor:
-    """Point–segment distance from per-coordinate planes that broadcast to one shape."""
+def _squared_distance_planes(x: list[torch.Tensor], a: list[torch.Tensor],
+                             along: list[torch.Tensor]) -> torch.Tensor:
+    """Squared point–segment distance from per-coordinate planes that broadcast to one shape,
+    clamped below at finfo.tiny (so its square root and log have finite gradients)."""
     length2 = sum(v * v for v in along)
     degenerate = length2 <= _DEGENERATE_LENGTH2
     inverse = torch.where(degenerate, 0.0, 1.0 / torch.where(degenerate, 1.0, length2))
     rel = [x_d - a_d for x_d, a_d in zip(x, a)]
     t = (sum(r * v for r, v in zip(rel, along)) * inverse).clamp(0.0, 1.0)  # 0 if zero-length
     squared = sum((r - t * v).square() for r, v in zip(rel, along))
-    return squared.clamp_min(torch.finfo(squared.dtype).tiny).sqrt()
+    return squared.clamp_min(torch.finfo(squared.dtype).tiny)
 
 
 def _packed_log_distances(x_bar: torch.Tensor, v_bar: torch.Tensor, segment_mask: torch.Tensor,
@@ -69,9 +71,9 @@ def _packed_log_distances(x_bar: torch.Tensor, v_bar: torch.Tensor, segment_mask
     a = v_bar[polyline, segment]  # (K, D)
     along = (v_bar[polyline, segment + 1] - a).unbind(-1)  # D x (K,)
     x = x_bar.movedim(-1, 0)[:, polyline]  # (D, K, P): point planes, gathered per segment
-    d = _distance_planes(list(x), [a_d[:, None] for a_d in a.unbind(-1)],
-                         [v[:, None] for v in along])  # (K, P)
-    return polyline, d.log() - arc_length[polyline, None].log()
+    squared = _squared_distance_planes(list(x), [a_d[:, None] for a_d in a.unbind(-1)],
+                                       [v[:, None] for v in along])  # (K, P)
+    return polyline, 0.5 * squared.log() - arc_length.log()[polyline, None]
 
 
 def soft_polyline_distance(points: torch.Tensor, vertices: torch.Tensor,
