@@ -9,16 +9,22 @@ Used by ``energies_ground_truth.py`` to print each baseline next to the library'
   hand's surface: the gap during intended contact against the target m_cnt s_3D;
 * heel stance tested at the ankle's height (as printed) instead of the heel's sole point;
 * the plain foot capsule (r = 3 cm) instead of the one tapered to the sole;
-* spacing between joint centres instead of body surfaces.
+* spacing between joint centres instead of body surfaces;
+and a diagnostic of the data: how much of E_pen(truth) comes from the head and neck capsules,
+and how deep the truth's head joints are inside the object meshes (exact trimesh distances).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+import trimesh
 
-from sketch2colab.datasets.skeleton import ANKLES, FEET
+from sketch2colab.datasets.rotations import Q2R
+from sketch2colab.datasets.skeleton import ANKLES, BONES, FEET, HEAD, JOINT_INDEX
 from sketch2colab.models import energies as E
 from sketch2colab.models.energies.body import FOOT_BONES
+from sketch2colab.models.energies.penetration import _human_scene_depth
 from sketch2colab.models.energies.ground_truth import ground_truth_motion, noisy_motion
 from sketch2colab.models.energies.terms import hand_pairs
 from sketch2colab.storyboard.camera import PROJECTIONS
@@ -110,6 +116,27 @@ def _spacing_rows(motion, t):
             "body surfaces": (gaps / s.view(-1, 1, 1))[active].min()}
 
 
+def _head_rows(motion, t, clips, objects):
+    """Share of the truth's human–scene penetration from the head and neck capsules, and the
+    deepest head joint inside an object mesh (exact signed distance, m; negative inside)."""
+    pos = motion["positions"]
+    samples = E.capsule_axis_samples(pos, CFG.capsule_samples)
+    radii = E.capsule_sample_radii(CFG.capsule_samples, pos)[:, :, None]
+    depth = _human_scene_depth(samples, radii, motion["object_poses"], t.grids, t.object_mask)
+    squared = ((-depth) / t.s_3d.view(-1, 1, 1, 1)).clamp_min(0).square().sum((0, 1, 2))  # (M,)
+    bones = [b for b, (_, c) in enumerate(BONES) if c in (HEAD, JOINT_INDEX["neck"])]
+    head = squared.view(len(BONES), -1)[bones].sum()
+    deepest = []
+    for c, clip in enumerate(clips):
+        record = objects[clip.object_names[0]]
+        mesh = trimesh.Trimesh(record.asset.vertices, record.asset.faces, process=False)
+        rot = Q2R(torch.tensor(clip.object_poses[0, :, 3:], dtype=torch.float64)).numpy()
+        rel = clip.positions[:, :, HEAD] - clip.object_poses[0, :, :3]  # (H, N, 3)
+        local = np.einsum("nji,hnj->hni", rot, rel).reshape(-1, 3)  # Rᵀ (p − t)
+        deepest.append(-trimesh.proximity.signed_distance(mesh, local).max())
+    return torch.stack([head, squared.sum()]), torch.tensor(min(deepest))
+
+
 def baseline_report(source: str, clips, boards, objects, sigma: float) -> None:
     """Print every baseline of the module docstring for one format's clips."""
     rows: dict[str, list] = {}
@@ -125,6 +152,7 @@ def baseline_report(source: str, clips, boards, objects, sigma: float) -> None:
         if t.grids is not None:
             for key, value in _contact_rows(motion, t).items():
                 rows.setdefault(("cnt", key), []).append(value)
+            rows.setdefault(("head", "head"), []).append(_head_rows(motion, t, part, objects))
         for group, fn in (("stance", _stance_rows), ("spacing", _spacing_rows)):
             for key, value in fn(motion, t).items():
                 rows.setdefault((group, key), []).append(value)
@@ -149,6 +177,12 @@ def _print_baselines(source: str, count: int, rows: dict) -> None:
             print(f"  contact from the {name:12s}: median gap in intended contact "
                   f"{1e3 * float(gaps.median()):6.1f} mm (target m_cnt s_3D ~ 2.7 mm); "
                   f"median E_cnt(gt) {float(energy.median()):.4f}")
+    if ("head", "head") in rows:
+        shares = torch.stack([p[0] for p in rows[("head", "head")]]).sum(0)
+        deepest = torch.stack([p[1] for p in rows[("head", "head")]]).min()
+        print(f"  E_pen(gt) of the bodies against the scene: {float(shares[0] / shares[1]):.1%} "
+              f"from the head and neck capsules; deepest head joint {1e3 * float(deepest):.1f} mm "
+              f"from the object mesh (negative: inside) — the generator's crouch, not the energy")
     for name, flags in ((k[1], cat(v)) for k, v in rows.items() if k[0] == "stance"):
         print(f"  heel stance by {name:22s}: {float(flags.double().mean()):.1%} of the truth's "
               f"planted-foot frames")

@@ -19,7 +19,9 @@ What it does, in one run:
    ankle's height, the untapered foot capsule, and spacing between joint centres.
 
 Usage: ``python benchmarks/energies_ground_truth.py [--sequences 16] [--stride 30]
-[--draws 4] [--threads 1] [--workdir DIR]``.
+[--draws 16] [--threads 1] [--workdir DIR]``. With drawn storyboards the truth's margin under
+E_tr^2D can be a few % of E (a hand-drawn dot or scribble far from the truth), so the mean
+needs enough draws: with 4, one of 29 CORE4D clips fell 2 standard errors the wrong way.
 """
 
 from __future__ import annotations
@@ -90,7 +92,7 @@ def _arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", type=int, default=16, help="synthetic sequences per format")
     parser.add_argument("--stride", type=int, default=30, help="ingest window stride, frames")
-    parser.add_argument("--draws", type=int, default=4, help="noisy copies per clip")
+    parser.add_argument("--draws", type=int, default=16, help="noisy copies per clip")
     parser.add_argument("--sigma", type=float, default=0.01, help="noise std, metres")
     parser.add_argument("--batch", type=int, default=16, help="clips per energy batch")
     parser.add_argument("--threads", type=int, default=1)

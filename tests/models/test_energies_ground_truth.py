@@ -6,7 +6,7 @@ storyboard synthesis, CORE4D and InterHuman formats), with the targets built by
 
 * clean storyboards: E(truth) ≈ 0 where the definition allows, and E(truth) < E(truth + 1 cm
   noise) on every clip;
-* storyboards as drawn: E(truth) below the mean of E(truth + noise) over 4 draws, every clip.
+* storyboards as drawn: E(truth) below the mean of E(truth + noise) over 8 draws, every clip.
 
 A term that is identically 0 near the truth (spacing while people are apart, contact without
 objects) cannot be strictly lower; the tests name those cases and require them to be 0.
@@ -31,7 +31,7 @@ FLAT = {"core4d": ("sp",), "interhuman": ("sp", "cnt")}  # no active element nea
 def reports(ground_truth_clips):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    out = {src: ground_truth_report(clips, boards, objects or None, draws=4)
+    out = {src: ground_truth_report(clips, boards, objects or None, draws=8)
            for src, (clips, boards, objects) in ground_truth_clips.items()}
     torch.set_num_threads(threads)
     return out
@@ -48,11 +48,8 @@ def test_clean_storyboards_energies_vanish_on_the_truth(reports, source):
         assert (_column(gt, name).abs() < 1e-12).all(), (name, _column(gt, name))
     for name in NEAR_ZERO:
         assert (_column(gt, name) < _column(noisy, name) / 3).all(), name
-    penetration = _column(gt, "pen")
-    if source == "interhuman":
-        assert (penetration < 1e-12).all()
-    else:  # see test_ground_truth_penetration_is_the_generators_body_object_overlap
-        assert (penetration < _column(noisy, "pen") / 10).all()
+    if source == "interhuman":  # CORE4D: test_ground_truth_penetration_is_..._overlap
+        assert (_column(gt, "pen") < 1e-12).all()
 
 
 @pytest.mark.parametrize("source", ["core4d", "interhuman"])
@@ -82,9 +79,10 @@ def test_drawn_storyboards_truth_below_the_mean_of_noisy_copies(reports, source)
 
 def test_ground_truth_penetration_is_the_generators_body_object_overlap(ground_truth_clips,
                                                                           one_torch_thread):
-    # against the floor and the other body the truth is exactly clear; what remains on CORE4D
-    # clips is the generator's own body–object overlap (its crouch puts heads and necks into
-    # the object it lifts, e.g. a head joint 2.5 cm inside a box)
+    # against the floor and the other body the truth is exactly clear. With the object it is
+    # not, and should not be: the generator's crouch puts heads into the objects people lift
+    # (head joints up to 7 cm inside the mesh by exact distance; 98 % of E_pen(truth) comes
+    # from the head and neck capsules, see benchmarks/energies_ground_truth.py)
     clips, boards, objects = ground_truth_clips["core4d"]
     motion = ground_truth_motion(clips)
     targets = build_guidance_targets(boards, objects, [c.object_names for c in clips],

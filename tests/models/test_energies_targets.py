@@ -222,3 +222,12 @@ def test_energy_terms_gradients_match_finite_differences(ground_truth_clips):
             analytic = sum((g * direction[k]).sum() for g, k in zip(grads, leaves) if g is not None)
             numeric = (plus[name] - minus[name]).sum() / (2 * eps)
             assert float(analytic) == pytest.approx(float(numeric), rel=1e-5, abs=1e-12), name
+
+
+def test_targets_move_to_a_device_as_a_whole(ground_truth_clips):
+    clips, boards, objects = ground_truth_clips["core4d"]
+    moved = _targets(clips[:1], boards[:1], objects).to("meta")
+    tensors = [getattr(moved, f.name) for f in dataclasses.fields(moved)
+               if isinstance(getattr(moved, f.name), torch.Tensor)] + list(moved.grids)
+    assert len(tensors) > 20 and all(x.device.type == "meta" for x in tensors)
+    assert moved.num_frames == 120 and moved.camera_model == boards[0].camera.model
