@@ -13,12 +13,11 @@ import os
 
 # The stage names, listed here so that building the CLI parser does not import the training
 # code (torch models, vector-quantize-pytorch: seconds); tests check it equals experiment.STAGES.
-STAGE_NAMES = ("align", "ctmc", "student", "teacher", "vqvae")
+STAGE_NAMES = ("align", "ctmc", "student", "surrogate", "teacher", "vqvae")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("train", help="train a model stage (vqvae, align, teacher, ctmc, student) "
-                                            "from a TOML config")
+    p = subparsers.add_parser("train", help=f"train a model stage ({', '.join(STAGE_NAMES)}) from a TOML config")
     p.add_argument("stage", choices=STAGE_NAMES, help="which stage to train")
     p.add_argument("--config", required=True, help="tiny or paper (bundled), or a TOML file")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

@@ -17,11 +17,12 @@ from sketch2colab.pipelines.training.harness import fit
 from sketch2colab.pipelines.training.stage_align import AlignStage, AlignStageConfig
 from sketch2colab.pipelines.training.stage_ctmc import CTMCStage, CTMCStageConfig
 from sketch2colab.pipelines.training.stage_student import StudentStage, StudentStageConfig
+from sketch2colab.pipelines.training.stage_surrogate import SurrogateStage, SurrogateStageConfig
 from sketch2colab.pipelines.training.stage_teacher import TeacherStage, TeacherStageConfig
 from sketch2colab.pipelines.training.stage_vqvae import VQVAEStage, VQVAEStageConfig
 
 STAGES = {"vqvae": VQVAEStage, "align": AlignStage, "teacher": TeacherStage, "student": StudentStage,
-          "ctmc": CTMCStage}
+          "ctmc": CTMCStage, "surrogate": SurrogateStage}
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,7 @@ class ExperimentConfig:
     teacher: TeacherStageConfig = field(default_factory=TeacherStageConfig)
     student: StudentStageConfig = field(default_factory=StudentStageConfig)
     ctmc: CTMCStageConfig = field(default_factory=CTMCStageConfig)
+    surrogate: SurrogateStageConfig = field(default_factory=SurrogateStageConfig)
 
 
 def load_experiment(path: str | Path | None, overrides: Sequence[str] = ()) -> ExperimentConfig:
