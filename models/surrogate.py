@@ -18,8 +18,8 @@ per latent step, ::
   on step q's own block). It is one strided 1D convolution (stride s, kernel 7 s).
 * shared across entity channels: W, U are the same for every entity slot; only the motion-side
   factor V differs between the two slot types, whose motion channels differ. B_ρ does not mix
-  slots (the decoder's entity attention is not modelled; ``benchmarks/surrogate.py`` measures
-  what that costs).
+  slots (the decoder's entity attention is not modelled; ``benchmarks/surrogate.py`` prints the
+  cosine of the exact product with its cross-slot terms removed, the ceiling this puts on B_ρ).
 * low rank: every block U W_τ V_typeᵀ (d × D) has rank <= r = 16, through the rank-r channel
   factors U, V.
 * GroupNorm across groups of latent channels: applied to the latent-side factor U, not to
@@ -228,7 +228,8 @@ def _gain_net(latent_dim: int, rank: int, width: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv1d(latent_dim, width, 3, padding=1), nn.GELU(), last)
 
 
-def motion_probes(motion: Mapping[str, torch.Tensor], entity_mask: torch.Tensor, max_humans: int, sigma: float,
+def motion_probes(motion: Mapping[str, torch.Tensor], entity_mask: torch.Tensor, max_humans: int,
+                  sigma: float | Mapping[str, float],
                   generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
     """Random cotangents u ~ N(0, σ_u² I) on the motion tensors of Eq. (S47), 0 at absent slots.
 
@@ -236,7 +237,8 @@ def motion_probes(motion: Mapping[str, torch.Tensor], entity_mask: torch.Tensor,
         motion: decoded motion by key (at least the keys of :data:`MOTION_KEYS` it has).
         entity_mask: (B, V) present slots, humans first.
         max_humans: H.
-        sigma: σ_u.
+        sigma: σ_u, or one σ per motion key (a diagonal covariance: a deviation from S47's
+            isotropic probes, see ``SurrogateStageConfig.probe_weights``).
         generator: torch generator (default: torch's global one, which the harness restores on resume).
 
     Returns:
@@ -250,7 +252,8 @@ def motion_probes(motion: Mapping[str, torch.Tensor], entity_mask: torch.Tensor,
         slots = entity_mask[:, :max_humans] if key in dict(HUMAN_KEYS) else entity_mask[:, max_humans:]
         device = generator.device if generator is not None else m.device
         noise = torch.randn(m.shape, generator=generator, dtype=m.dtype, device=device).to(m.device)
-        probes[key] = sigma * noise * slots.reshape(*slots.shape, *([1] * (m.dim() - 2))).to(m.dtype)
+        scale = sigma[key] if isinstance(sigma, Mapping) else sigma
+        probes[key] = scale * noise * slots.reshape(*slots.shape, *([1] * (m.dim() - 2))).to(m.dtype)
     return probes
 
 
@@ -261,7 +264,7 @@ def batch_cosine(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-12) -> torch.
 
 
 def surrogate_loss(surrogate: JacobianSurrogate, z: torch.Tensor, motion: Mapping[str, torch.Tensor],
-                   entity_mask: torch.Tensor, num_probes: int, sigma: float, lambda_tv: float,
+                   entity_mask: torch.Tensor, num_probes: int, sigma: float | Mapping[str, float], lambda_tv: float,
                    generator: torch.Generator | None = None,
                    apply: nn.Module | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """L_B of Eq. (S48) on one batch of states, with ``num_probes`` probes per clip.
@@ -277,7 +280,7 @@ def surrogate_loss(surrogate: JacobianSurrogate, z: torch.Tensor, motion: Mappin
         z: (B, T_lat, V, d) states, ``requires_grad``; ``motion`` = D(z) computed from them.
         motion: the decode of z by key.
         entity_mask: (B, V).
-        num_probes, sigma, lambda_tv: probes per clip, σ_u, λ_tv.
+        num_probes, sigma, lambda_tv: probes per clip, σ_u (or σ per motion key, :func:`motion_probes`), λ_tv.
         generator: for the probes (default: torch's global generator).
         apply: the module to call for B_ρ u (its DDP wrapper under torchrun, so that the
             gradients are all-reduced); default ``surrogate``. All probes go through one call.

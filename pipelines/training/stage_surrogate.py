@@ -35,14 +35,14 @@ from safetensors.torch import load_file
 from torch import nn
 from torch.utils.data import DataLoader
 
+from sketch2colab.datasets.anchors import NUM_ANCHORS
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.models.decoder_api import FrozenDecoder
-from sketch2colab.datasets.anchors import NUM_ANCHORS
 from sketch2colab.models.flow import interpolate
+from sketch2colab.models.sampler import MOTION_KEYS, exact_jacobian_transpose
 from sketch2colab.models.surrogate import (JacobianSurrogate, SurrogateConfig, batch_cosine, motion_probes,
                                            surrogate_loss)
-from sketch2colab.models.sampler import exact_jacobian_transpose
 from sketch2colab.pipelines.config import config_from_dict, config_to_dict
 from sketch2colab.pipelines.training.data import DataConfig
 from sketch2colab.pipelines.training.generation_data import FrozenInputs, storyboard_loader
@@ -61,6 +61,11 @@ class SurrogateStageConfig:
         sigma_u: σ_u of the probes u ~ N(0, σ_u² I) (not in the paper; it scales L_B's fit term
             by σ_u² and does not move its minimiser).
         lambda_tv: λ_tv of Eq. (S48) (not in the paper).
+        probe_weights: relative σ of the probes on positions, rotations_6d, object_poses and
+            object_anchors (``models.sampler.MOTION_KEYS`` order). (1, 1, 1, 1) is S47's isotropic
+            N(0, σ_u² I); other values are a deviation that weights L_B's Frobenius fit towards the
+            motion channels the guidance energies act on (``benchmarks/surrogate.py`` measures
+            both). Validation always uses isotropic probes.
     """
 
     model: SurrogateConfig = field(default_factory=SurrogateConfig)
@@ -70,8 +75,13 @@ class SurrogateStageConfig:
     num_probes: int = 4
     sigma_u: float = 1.0
     lambda_tv: float = 1e-3
+    probe_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "probe_weights", tuple(float(w) for w in self.probe_weights))
+        if len(self.probe_weights) != len(MOTION_KEYS) or min(self.probe_weights) < 0 or max(self.probe_weights) <= 0:
+            raise ConfigError(f"surrogate.probe_weights needs {len(MOTION_KEYS)} values >= 0 (not all 0) for "
+                              f"{', '.join(MOTION_KEYS)}, got {self.probe_weights}")
         if self.num_probes < 1:
             raise ConfigError(f"surrogate.num_probes must be >= 1, got {self.num_probes}")
         if not self.sigma_u > 0:
@@ -122,7 +132,8 @@ class SurrogateStage:
     def train_step(self, model: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
         mask, c = batch["entity_mask"], self.config
         z, motion = self._states(batch, torch.rand(mask.shape[0], device=mask.device))
-        return surrogate_loss(_unwrap(model), z, motion, mask, c.num_probes, c.sigma_u, c.lambda_tv, apply=model)
+        sigma = {k: c.sigma_u * w for k, w in zip(MOTION_KEYS, c.probe_weights)}
+        return surrogate_loss(_unwrap(model), z, motion, mask, c.num_probes, sigma, c.lambda_tv, apply=model)
 
     @torch.no_grad()
     def evaluate(self, model: nn.Module, loader: DataLoader) -> dict[str, float]:
@@ -165,6 +176,7 @@ class SurrogateStage:
             "stage": self.name, "model": config_to_dict(self.config.model), "data": config_to_dict(self.data),
             "train": config_to_dict(self.train), "num_probes": self.config.num_probes,
             "sigma_u": self.config.sigma_u, "lambda_tv": self.config.lambda_tv,
+            "probe_weights": list(self.config.probe_weights),
             "shape": {"latent_dim": m.latent_dim, "max_humans": m.max_humans, "max_objects": m.max_objects,
                       "stride": m.stride, "num_anchors": m.num_anchors},
             **self.frozen.describe()})

@@ -257,4 +257,8 @@ def test_probes_are_zero_at_absent_slots_and_scaled_by_sigma():
     assert probes["positions"][1, 1].abs().max() == 0 and probes["object_poses"][1].abs().max() == 0
     big = torch.cat([p.flatten() for p in probes.values()])
     assert 0.45 < float(big[big != 0].std()) < 0.55
+    per_key = motion_probes(motion, mask, H, {"positions": 2.0, "rotations_6d": 0.0, "object_poses": 1.0,
+                                               "object_anchors": 1.0}, torch.Generator().manual_seed(0))
+    assert per_key["rotations_6d"].abs().max() == 0
+    torch.testing.assert_close(per_key["positions"], 4.0 * probes["positions"])  # same draws, σ 2 vs 0.5
     assert torch.allclose(batch_cosine(torch.ones(2, 3), torch.ones(2, 3) * 4), torch.ones(2))

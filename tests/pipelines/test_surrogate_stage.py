@@ -123,6 +123,7 @@ def test_frozen_surrogate_is_frozen_fills_the_sampler_slot_and_checks_the_vqvae(
 
 def test_user_errors_give_one_line_and_exit_2(runs, capsys):
     cases = [(["surrogate.model.groups=3"], "divide"), (["surrogate.num_probes=0"], "num_probes"),
+             (["surrogate.probe_weights=[1.0, 1.0]"], "probe_weights"),
              (["surrogate.vqvae_checkpoint="], "surrogate.vqvae_checkpoint is not set"),
              ([f"surrogate.vqvae_checkpoint={runs['root'] / 'nowhere'}"], "no such run folder")]
     for extra, message in cases:
