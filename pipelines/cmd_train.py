@@ -1,4 +1,4 @@
-"""``s2c train vqvae|align|teacher|ctmc``: train one stage from a TOML config (``configs/tiny.toml`` ...).
+"""``s2c train vqvae|align|teacher|ctmc|student|evaluator``: train one stage from a TOML config.
 
 Runs on CPU or CUDA (``--device``), under ``torchrun`` for DDP, and continues an interrupted
 run exactly with ``--resume``. Later stages (teacher, ctmc, surrogate, student) join
@@ -13,7 +13,7 @@ import os
 
 # The stage names, listed here so that building the CLI parser does not import the training
 # code (torch models, vector-quantize-pytorch: seconds); tests check it equals experiment.STAGES.
-STAGE_NAMES = ("align", "ctmc", "student", "surrogate", "teacher", "vqvae")
+STAGE_NAMES = ("align", "ctmc", "evaluator", "student", "surrogate", "teacher", "vqvae")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -16,13 +16,14 @@ from sketch2colab.pipelines.training.data import DataConfig
 from sketch2colab.pipelines.training.harness import fit
 from sketch2colab.pipelines.training.stage_align import AlignStage, AlignStageConfig
 from sketch2colab.pipelines.training.stage_ctmc import CTMCStage, CTMCStageConfig
+from sketch2colab.pipelines.training.stage_evaluator import EvaluatorStage, EvaluatorStageConfig
 from sketch2colab.pipelines.training.stage_student import StudentStage, StudentStageConfig
 from sketch2colab.pipelines.training.stage_surrogate import SurrogateStage, SurrogateStageConfig
 from sketch2colab.pipelines.training.stage_teacher import TeacherStage, TeacherStageConfig
 from sketch2colab.pipelines.training.stage_vqvae import VQVAEStage, VQVAEStageConfig
 
 STAGES = {"vqvae": VQVAEStage, "align": AlignStage, "teacher": TeacherStage, "student": StudentStage,
-          "ctmc": CTMCStage, "surrogate": SurrogateStage}
+          "ctmc": CTMCStage, "surrogate": SurrogateStage, "evaluator": EvaluatorStage}
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class ExperimentConfig:
     student: StudentStageConfig = field(default_factory=StudentStageConfig)
     ctmc: CTMCStageConfig = field(default_factory=CTMCStageConfig)
     surrogate: SurrogateStageConfig = field(default_factory=SurrogateStageConfig)
+    evaluator: EvaluatorStageConfig = field(default_factory=EvaluatorStageConfig)
 
 
 def load_experiment(path: str | Path | None, overrides: Sequence[str] = ()) -> ExperimentConfig:
