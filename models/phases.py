@@ -16,7 +16,7 @@ levels 1 and 2: π(contact) + π(hold) for S = 3; π(contact) for S = 2; π(cont
 
 Pseudo-labels (what real CORE4D / InterHuman allow: motion only). Per hand channel c (human
 h, left/right wrist) and frame n, with the distance d to the hand's target — the nearest object
-(min of the box-surface SDF and the anchors, ``storyboard.keyframes.hand_object_distances``) in
+(min of the box-surface SDF and the anchors, ``storyboard.events.hand_object_distances``) in
 clips with objects, else the other person's nearest wrist — and the relative speed v of the
 wrist with respect to that target (in the object's frame; wrist minus wrist for two people):
 
@@ -51,7 +51,7 @@ from sketch2colab.datasets.rotations import Q2R
 from sketch2colab.datasets.skeleton import WRISTS
 from sketch2colab.datasets.synth.phase_labels import CORE4D_PHASE_FILE, INTERHUMAN_PHASE_DIR, read_phase_labels
 from sketch2colab.models.energies.interaction import CTMC_STATES
-from sketch2colab.storyboard.keyframes import hand_object_distances
+from sketch2colab.storyboard.events import hand_object_distances
 
 STATE_NAMES: dict[int, tuple[str, ...]] = {
     1: ("interaction",),

@@ -70,7 +70,13 @@ class SamplingDefaults:
 
 @dataclass(frozen=True)
 class StudentStageConfig:
-    """``[student]``: the backbone, objective, sampling defaults, training, and the frozen runs it reads."""
+    """``[student]``: the backbone, objective, sampling defaults, training, and the frozen runs it reads.
+
+    ``ctmc_checkpoint`` and ``surrogate_checkpoint`` name the ``s2c train ctmc`` and ``s2c train
+    surrogate`` runs that phase 2 trains with and the guided sampler uses (Supp. S2.6, S3); empty
+    means none: no phase scheduling, and raw-energy gradients through the exact vector-Jacobian
+    product. Both are recorded, resolved, in the checkpoint's ``config.json``.
+    """
 
     model: DenoiserConfig = field(default_factory=DenoiserConfig)
     objective: StudentObjectiveConfig = field(default_factory=StudentObjectiveConfig)
@@ -79,6 +85,8 @@ class StudentStageConfig:
     vqvae_checkpoint: str = "runs/tiny/vqvae"
     align_checkpoint: str = "runs/tiny/align"
     teacher_checkpoint: str = "runs/tiny/teacher"
+    ctmc_checkpoint: str = ""
+    surrogate_checkpoint: str = ""
 
 
 def build_student(cfg: StudentStageConfig, frozen: FrozenInputs) -> FlowStudent:
@@ -170,7 +178,9 @@ class StudentStage:
             "sampling": config_to_dict(c.sampling), "data": config_to_dict(self.data),
             "train": config_to_dict(self.train), **self.frozen.describe(),
             "teacher_checkpoint": str(Path(c.teacher_checkpoint).resolve()),
-            "teacher_fingerprint": self.teacher_fingerprint})
+            "teacher_fingerprint": self.teacher_fingerprint,
+            **{key: str(Path(value).resolve()) if value else "" for key, value in
+               (("ctmc_checkpoint", c.ctmc_checkpoint), ("surrogate_checkpoint", c.surrogate_checkpoint))}})
 
 
 def _unwrap(model: nn.Module) -> nn.Module:
