@@ -1,7 +1,7 @@
 """Does the diffusion teacher use its storyboards? (issue 8; Supp. S2.2, S4.2, S4.5)
 
 Trains the tiny teacher (``configs/tiny.toml``) on the built-in CORE4D-format data within a
-CPU budget (default 15 minutes of wall-clock training), samples the val split with DDPM-1000
+CPU budget (default 15 minutes of this process's CPU time; ``--clock wall`` for wall clock), samples the val split with DDPM-1000
 and CFG ω = 1.6, and prints on the same val clips:
 
     (a) the teacher conditioned on each clip's own storyboard,
@@ -19,7 +19,7 @@ Prerequisites come from ``--vqvae RUN`` / ``--align RUN`` when given (e.g. the r
 calibration run so its cosine schedule ends inside its budget (as ``vqvae_recon.py`` does).
 Everything is written under ``--out`` and reused when the script is run again.
 
-Usage: ``python benchmarks/teacher_fit.py [--minutes 15] [--sequences 200] [--threads 1]
+Usage: ``python benchmarks/teacher_fit.py [--minutes 15] [--clock cpu|wall] [--sequences 200] [--threads 1]
 [--vqvae RUN] [--align RUN] [--out DIR] [--val-clips 24] [--set teacher.train.lr=...]``
 """
 
@@ -73,8 +73,11 @@ def build_data(out: Path, sequences: int, seed: int) -> tuple[Path, Path]:
     return motion, sb
 
 
-def train_within(stage: str, sets: list[str], minutes: float, out: Path, calibrate_s: float) -> Path:
-    """Train ``stage`` so its schedule ends within ``minutes``: a calibration run measures steps/s."""
+def train_within(stage: str, sets: list[str], minutes: float, out: Path, calibrate_s: float,
+                 clock: str = "cpu") -> Path:
+    """Train ``stage`` so its schedule ends within ``minutes``: a calibration run measures steps per
+    second of ``clock`` ("cpu": this process's CPU time, which other processes on a shared machine
+    do not eat into; "wall": wall-clock time, and the run is also cut at ``minutes``)."""
     run_dir = out / "runs" / stage
     if latest_checkpoint(run_dir) is not None:
         print(f"{stage}: reusing {run_dir}")
@@ -84,17 +87,21 @@ def train_within(stage: str, sets: list[str], minutes: float, out: Path, calibra
                                              f"{stage}.train.eval_every=10000000",
                                              f"{stage}.train.checkpoint_every=10000000",
                                              f"{stage}.train.max_minutes={calibrate_s / 60}"])
+    cpu0 = time.process_time()
     run_stage(stage, config)
-    rate = json.loads((probe / "latest.json").read_text())["step"] / calibrate_s
+    cpu = time.process_time() - cpu0
+    done = json.loads((probe / "latest.json").read_text())["step"]
+    rate = done / (calibrate_s if clock == "wall" else max(cpu, 1e-9))
     steps = max(int(STEPS_MARGIN * rate * 60 * minutes), 1)
-    print(f"{stage}: {rate:.2f} steps/s in a {calibrate_s:g} s calibration -> {steps} steps in {minutes:g} min")
+    print(f"{stage}: {rate:.2f} steps per {clock} s in a {calibrate_s:g} s calibration -> {steps} steps in "
+          f"{minutes:g} {clock} min")
     config = load_experiment(CONFIG, sets + [f"{stage}.train.out_dir={run_dir}", f"{stage}.train.steps={steps}",
-                                             f"{stage}.train.max_minutes={minutes}",
+                                             f"{stage}.train.max_minutes={minutes if clock == 'wall' else 0}",
                                              f"{stage}.train.eval_every={max(steps // 4, 1)}",
                                              f"{stage}.train.checkpoint_every={max(steps // 4, 1)}"])
-    began = time.perf_counter()
+    began, cpu0 = time.perf_counter(), time.process_time()
     final = run_stage(stage, config)
-    print(f"{stage}: trained in {time.perf_counter() - began:.0f} s; val {json.dumps({k: round(v, 4) for k, v in final.items()})}")
+    print(f"{stage}: trained in {time.perf_counter() - began:.0f} s wall, {time.process_time() - cpu0:.0f} s CPU; val {json.dumps({k: round(v, 4) for k, v in final.items()})}")
     return run_dir
 
 
@@ -113,7 +120,10 @@ def vqvae_reconstruction(generator, boards, refs) -> list:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--minutes", type=float, default=15.0, help="teacher training budget, wall clock (default 15)")
+    p.add_argument("--minutes", type=float, default=15.0, help="teacher training budget in minutes (default 15)")
+    p.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                   help="what the budgets count: this process's CPU time (default; a shared machine's "
+                        "load does not shrink the run) or wall-clock time")
     p.add_argument("--vqvae-minutes", type=float, default=10.0)
     p.add_argument("--align-minutes", type=float, default=5.0)
     p.add_argument("--sequences", type=int, default=200, help="generated CORE4D sequences (default 200)")
@@ -132,12 +142,13 @@ def main() -> None:
     motion, sb_dir = build_data(out, args.sequences, args.seed)
     data = [f"data.motion_dir={motion}", f"data.storyboard_dir={sb_dir}"]
     vq = Path(args.vqvae) if args.vqvae else train_within("vqvae", data + args.overrides, args.vqvae_minutes,
-                                                          out, args.calibrate_s)
+                                                          out, args.calibrate_s, args.clock)
     al = Path(args.align) if args.align else train_within("align", data + [f"align.vqvae_checkpoint={vq}"]
-                                                          + args.overrides, args.align_minutes, out, args.calibrate_s)
+                                                          + args.overrides, args.align_minutes, out, args.calibrate_s,
+                                                          args.clock)
     teacher_sets = data + [f"teacher.vqvae_checkpoint={vq}", f"teacher.align_checkpoint={al}"] + args.overrides
     cpu0 = time.process_time()
-    teacher = train_within("teacher", teacher_sets, args.minutes, out, args.calibrate_s)
+    teacher = train_within("teacher", teacher_sets, args.minutes, out, args.calibrate_s, args.clock)
     print(f"teacher training used {time.process_time() - cpu0:.0f} s of CPU in this process")
 
     generator = load_generator(teacher)
@@ -153,7 +164,7 @@ def main() -> None:
         jobs = [(cond_sb, refs[cond_sb.clip_id], 0) for cond_sb in conditioning]
         clips, _ = sample_storyboards(generator, jobs, config, "ddpm", 1000)
         rows[name] = [clip_metrics(clip, refs[sb.clip_id], sb) for clip, sb in zip(clips, boards)]
-        print(f"{name}: DDPM-1000 on {len(boards)} clips in {time.perf_counter() - began:.0f} s")
+        print(f"{name}: DDPM-1000 on {len(boards)} clips in {time.perf_counter() - began:.0f} s wall")
     recon = vqvae_reconstruction(generator, boards, refs)
     rows["(c) VQ-VAE reconstruction"] = [clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(recon, boards)]
 
