@@ -282,7 +282,7 @@ def test_repairs_are_printed_and_counted(tmp_path, capsys):
     assert main(["ingest", "--source", "interhuman", "--root", str(raw), "--out",
                  str(tmp_path / "m"), "--clip-frames", "8"]) == 0
     out = capsys.readouterr().out
-    assert (f"repaired 1 sequences (0 frames): raw_pkl_ignored: raw motions/<id>.pkl unusable; "
+    assert (f"repaired 1 sequence (0 frames): raw_pkl_ignored: raw motions/<id>.pkl unusable; "
             f"root rotation estimated from the processed joints instead "
             f"(see {tmp_path / 'm' / 'meta/repairs.json'})") in out
     repairs = json.loads((tmp_path / "m/meta/repairs.json").read_text())
