@@ -191,7 +191,8 @@ def test_the_documented_example_is_a_valid_frame(tmp_path):
     cv2.imwrite(str(tmp_path / doc["image"]), np.full((512, 512), 255, np.uint8))
     (tmp_path / "frame.json").write_text(json.dumps(doc))
     frame = read_sketch_frame(tmp_path / "frame.json")
-    assert (frame.clip_id, frame.location, frame.canvas) == ("core4d:20231002/001:0", 43.36, (512, 512))
+    assert (frame.clip_id, frame.location, frame.canvas) == (  # the walkthrough's clip, see the doc
+        "core4d:20231002/001:0", doc["location"], (512, 512))
     assert frame.joints.shape == (2, 22, 2) and frame.drawn.sum(1).tolist() == [22, 3]
     drawn_of_second = [JOINT_INDEX[n] for n in ("pelvis", "left_wrist", "right_wrist")]
     assert frame.drawn[1, drawn_of_second].all()
