@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
+from sketch2colab.datasets.skeleton import TRAJECTORY_JOINTS
 from sketch2colab.models.decoder_api import FrozenDecoder
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training.data import (DataConfig, MotionWindowDataset, collate_batch, read_split,
@@ -113,7 +114,7 @@ def test_align_items_are_whole_120_frame_clips(training_chain):
     ds = MotionWindowDataset(clips, _stats(clips), cfg, 2, 1, storyboards=sbs)
     item = ds[0]
     assert len(ds) == len(clips) and item["positions"].shape[1] == 120
-    assert item["tr_interval"].shape == (12, 2) and (item["tr_interval"] <= 119).all()
+    assert item["tr_interval"].shape == (2 * len(TRAJECTORY_JOINTS), 2) and (item["tr_interval"] <= 119).all()
     motion_only = MotionWindowDataset(clips, _stats(clips), cfg, 2, 1)
     assert len(motion_only) == len(clips) * len(window_starts(120, 40, cfg.window_stride))
     assert torch.is_tensor(collate_batch([motion_only[0]], 2, 1)["features"])
