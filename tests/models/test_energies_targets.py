@@ -135,11 +135,13 @@ def test_zero_s_2d_gives_zero_energy_and_finite_gradients(ground_truth_clips):
 def test_padded_slots_do_not_change_the_present_ones(ground_truth_clips):
     c_clips, c_boards, objects = ground_truth_clips["core4d"]
     i_clips, i_boards, _ = ground_truth_clips["interhuman"]
-    # different keyframe counts (4 and 3) and trajectory counts (11 and 12)
+    # different keyframe counts and trajectory counts (one trajectory fewer in the first)
     first = dataclasses.replace(c_boards[0], trajectories=c_boards[0].trajectories[:-1])
+    k = 2 if first.num_keyframes != 2 else 3
     second = synthesize_storyboard(i_clips[0], {}, StoryboardConfig.from_dict(
-        {"keyframes": {"frames_per_keyframe": 40.0}}), seed=5)
-    assert first.num_keyframes != second.num_keyframes
+        {"keyframes": {"num_keyframes": [k, k]}}), seed=5)
+    assert first.num_keyframes != second.num_keyframes == k
+    assert len(first.trajectories) != len(second.trajectories)
     clips = [c_clips[0], i_clips[0]]
     batch = _targets(clips, [first, second], objects, max_humans=3, max_objects=2)
     motion = _noisy(clips, max_humans=3, max_objects=2)
@@ -168,7 +170,7 @@ def test_with_lifted_swaps_in_the_aligners_proxies(ground_truth_clips):
     arrays = [storyboard_arrays(sb, c, DataConfig(trajectory_points=16), 2)
               for sb, c in zip(boards, clips)]
     slots = torch.tensor(np.stack([a["tr_3d"] for a in arrays]),
-                         dtype=torch.float64)  # (B, 12, 16, 3)
+                         dtype=torch.float64)  # (B, 2 · len(TRAJECTORY_JOINTS), 16, 3)
     mask = torch.tensor(np.stack([a["tr_mask"] for a in arrays]))
     mask[0, 1] = False  # no lift for human 0's left wrist in clip 0
     lifted = t.with_lifted(t.keyposes_3d + 0.01, slots, mask)
@@ -176,7 +178,8 @@ def test_with_lifted_swaps_in_the_aligners_proxies(ground_truth_clips):
     for tr in boards[1].trajectories:
         slot = list(t.trajectory_joints[1, tr.human]).index(tr.joint)
         torch.testing.assert_close(lifted.paths_3d[1, tr.human, slot],
-                                   slots[1, tr.human * 6 + TRAJECTORY_JOINTS.index(tr.joint)])
+                                   slots[1, tr.human * len(TRAJECTORY_JOINTS)
+                                         + TRAJECTORY_JOINTS.index(tr.joint)])
     wrist = list(t.trajectory_joints[0, 0]).index(20)
     assert not lifted.segments_3d[0, 0, wrist].any() and lifted.segments_3d[0, 1].any()
     motion = ground_truth_motion(clips)
@@ -184,7 +187,8 @@ def test_with_lifted_swaps_in_the_aligners_proxies(ground_truth_clips):
     with pytest.raises(ValueError, match="keyposes_3d must be"):
         t.with_lifted(t.keyposes_3d[:, :1], slots, mask)
     with pytest.raises(ValueError, match="trajectory_slots_3d"):
-        t.with_lifted(t.keyposes_3d, slots[:, :6], mask[:, :6])
+        t.with_lifted(t.keyposes_3d, slots[:, :len(TRAJECTORY_JOINTS)],  # one human's slots
+                      mask[:, :len(TRAJECTORY_JOINTS)])
 
 
 def test_frame_features_for_the_ctmc(ground_truth_clips):
