@@ -15,7 +15,7 @@ from sketch2colab.models.lift import (BONE_LENGTHS_M, FOOT_HEIGHTS_M, KeyposeLif
                                       bone_length_loss, plane_depth, ray_geometry)
 from sketch2colab.pipelines.training.data import (DataConfig, MotionWindowDataset, collate_batch,
                                                   compute_feature_stats, read_split, resample_polyline)
-from sketch2colab.pipelines.training.stage_align import retrieval_topk
+from sketch2colab.pipelines.training.stage_align import lift_errors, retrieval_topk
 from sketch2colab.storyboard.camera import look_at, project_points, project_points_orthographic
 
 CFG = AlignConfig(width=16, embed_dim=8, layers=1, heads=2, trajectory_points=8, silhouette_size=16, lift_width=16)
@@ -127,10 +127,13 @@ def test_alignment_training_beats_chance_on_built_in_clips(training_chain):
     model = StoryboardAligner(CFG)
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     history = []
-    for _ in range(30):
+    # 40 steps: the object InfoNCE leaves the chance plateau later when clips share a mesh
+    # (their silhouettes then differ only by pose); these 8 clips show 6 meshes
+    for _ in range(40):
         s2, s3 = model.encode_2d(batch), model.encode_3d(batch)
         nce = [info_nce(s2[y], s3[y]) for y in ("kf", "tr", "o")]
-        lift = (s2["kf_3d"] - batch["kf_3d"]).pow(2).mean() + (s2["tr_3d"] - batch["tr_3d"]).pow(2).mean()
+        err = lift_errors(s2, batch)  # the stage's masked lift loss: K varies, padded slots are not
+        lift = sum((err[y].pow(2) * err[f"{y}_mask"]).sum() / err[f"{y}_mask"].sum() for y in ("kf", "tr"))
         opt.zero_grad()
         (sum(nce) + lift).backward()
         opt.step()
