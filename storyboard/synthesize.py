@@ -152,9 +152,10 @@ def _clean_trajectories(clip: MotionClip, camera: Camera, config: TrajectoryConf
     tracks = smooth_tracks(clip.positions[:, :, joints].transpose(0, 2, 1, 3), config)  # (H, J_t, N, 3)
     flat = tracks.reshape(-1, *tracks.shape[2:])                                 # (H·J_t, N, 3)
     uv = camera.project(flat)                                                    # (H·J_t, N, 2)
-    spacing = config.spacing_fraction * max(camera.width, camera.height)
+    size = max(camera.width, camera.height)
     intervals = active_intervals(uv, config)
-    frames, counts = arc_length_frames(uv, intervals, spacing)                  # (L,), (T,)
+    frames, counts = arc_length_frames(uv, intervals, config.spacing_fraction * size,
+                                       config.chord_error_fraction * size)      # (L,), (T,)
     points = sample_tracks(flat, np.repeat(np.arange(len(flat)), counts), frames)  # (L, 3)
     clean = camera.project(points).astype(np.float32)                            # (L, 2)
     frames, points = frames.astype(np.float32), points.astype(np.float32)

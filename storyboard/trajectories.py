@@ -5,8 +5,12 @@ smoothed". Here the 3D track of each trajectory joint is smoothed over the whole
 scipy's Savitzky–Golay filter (one batched call for every human and joint, so interval ends
 see no filter edge effects) and projected; the active interval [n_beg, n_end] is where the
 projected joint actually moves (the static head and tail of the track, by 2D arc length, are
-trimmed); the polyline's vertices are placed every ``spacing_fraction`` × canvas size of 2D
-arc length over that interval (equal spacing, both ends kept), at fractional frames.
+trimmed); the polyline's vertices are placed along that interval by 2D arc length, at most
+``spacing_fraction`` × canvas size apart and closer where the track bends, so that no
+segment strays more than ``chord_error_fraction`` × canvas size from the track (both ends
+kept), at fractional frames. Without that bound a 15 px chord cuts the bends of swinging
+wrists and walking feet by several pixels and the ground truth lies off its own clean stroke
+(E_tr^2D / E_tr^3D of the truth were 0.75–0.8 of a 1 cm-noisy copy's on CORE4D-format clips).
 
 Both targets come from one smoothed 3D curve: ``points_3d`` is that curve at the vertices'
 fractional frames (linear in time between frames) and the clean polyline is its projection,
@@ -37,7 +41,14 @@ class TrajectoryConfig:
         spacing_fraction: largest 2D arc length between polyline vertices, fraction of the
             canvas size (0.03 -> about 15 px on a 512 px canvas: several times the 1–3 px
             jitter, so a stroke wobbles instead of zig-zagging).
-        savgol_window: Savitzky–Golay window, frames (odd; clipped to short clips).
+        chord_error_fraction: largest distance of the smoothed track from a polyline
+            segment, fraction of the canvas size: where the track bends, vertices come closer
+            than ``spacing_fraction`` (0.002 -> 1 px on 512 px; 0 -> equal arc-length
+            spacing), so the truth lies on its clean stroke (the energies' E_tr^2D / E_tr^3D
+            compare every frame with it).
+        savgol_window: Savitzky–Golay window, frames (odd; clipped to short clips). 5: a
+            third of a second at CORE4D's 15 fps (9 flattened the arm swing, so the truth
+            lay off its own clean stroke).
         savgol_order: its polynomial order.
         trim_fraction: the active interval drops the first and last ``trim_fraction`` of the
             track's 2D arc length (where the joint barely moves).
@@ -46,7 +57,8 @@ class TrajectoryConfig:
 
     joints: tuple[int, ...] = TRAJECTORY_JOINTS
     spacing_fraction: float = 0.03
-    savgol_window: int = 9
+    chord_error_fraction: float = 0.002
+    savgol_window: int = 5
     savgol_order: int = 2
     trim_fraction: float = 0.02
     min_active_frames: int = 8
@@ -60,6 +72,9 @@ class TrajectoryConfig:
         if not 0.0 < self.spacing_fraction <= 0.5:
             raise ConfigError(f"trajectories.spacing_fraction must be in (0, 0.5], got "
                               f"{self.spacing_fraction}")
+        if not 0.0 <= self.chord_error_fraction <= self.spacing_fraction:
+            raise ConfigError(f"trajectories.chord_error_fraction must be in [0, spacing_fraction "
+                              f"= {self.spacing_fraction}], got {self.chord_error_fraction}")
         if not (self.savgol_window % 2 == 1 and self.savgol_window > self.savgol_order >= 1):
             raise ConfigError(f"trajectories.savgol_window must be odd and > savgol_order >= 1, "
                               f"got window {self.savgol_window}, order {self.savgol_order}")
@@ -123,18 +138,59 @@ def active_intervals(tracks: np.ndarray, config: TrajectoryConfig) -> np.ndarray
     return np.stack([beg, end], 1).astype(np.int64)
 
 
-def arc_length_frames(tracks: np.ndarray, intervals: np.ndarray, spacing: float
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def local_spacings(tracks: np.ndarray, spacing: float, chord_error: float) -> np.ndarray:
+    """The longest chord allowed along each step of each track, pixels.
+
+    The track is linear between frames and turns by θ at each frame. A chord of length c
+    centred on one such corner passes (c/2) tan(θ/2) from it, so c = 2 ε / tan(θ/2) keeps it
+    within ``chord_error`` ε; where many short steps bend like an arc of curvature κ = θ /
+    (mean length of the two steps), the sagitta κ c²/8 gives c = sqrt(8 ε / κ). A step takes
+    the smaller limit of its two end frames; ``spacing`` caps it (a frame that does not move
+    or does not turn sets no limit).
+
+    Args:
+        tracks: (T, N, 2) pixels.
+        spacing: the largest chord, pixels.
+        chord_error: ε, pixels (0: ``spacing`` everywhere).
+
+    Returns:
+        (T, N − 1) pixels, in (0, spacing].
+    """
+    diff = tracks[:, 1:] - tracks[:, :-1]                                        # (T, N − 1, 2)
+    step = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)                         # (T, N − 1)
+    limit = np.full(step.shape, float(spacing))
+    if chord_error <= 0.0 or tracks.shape[1] < 3:
+        return limit
+    cross = diff[:, :-1, 0] * diff[:, 1:, 1] - diff[:, :-1, 1] * diff[:, 1:, 0]
+    dot = (diff[:, :-1] * diff[:, 1:]).sum(-1)
+    turn = np.abs(np.arctan2(cross, dot))                                        # (T, N − 2)
+    mean = 0.5 * (step[:, :-1] + step[:, 1:])
+    bends = turn > 1e-9
+    safe = np.where(bends, turn, 1.0)
+    corner = 2.0 * chord_error / np.tan(np.minimum(safe, 3.0) / 2.0)
+    arc = np.sqrt(8.0 * chord_error * mean / safe)
+    at_frame = np.where(bends, np.minimum(np.minimum(corner, arc), spacing), spacing)  # (T, N − 2)
+    limit[:, 1:] = np.minimum(limit[:, 1:], at_frame)
+    limit[:, :-1] = np.minimum(limit[:, :-1], at_frame)
+    return np.maximum(limit, 1e-3 * spacing)
+
+
+def arc_length_frames(tracks: np.ndarray, intervals: np.ndarray, spacing: float,
+                      chord_error: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Fractional frames of vertices equally spaced in 2D arc length along each track.
 
-    Track t's arc length L_t over its interval (the track linear between frames) is cut into
-    ceil(L_t / spacing) equal pieces (at least one); the vertices are the pieces' ends, so a
-    track's first vertex is at n_beg and its last at n_end. Batched over tracks.
+    Track t's arc length over its interval (the track linear between frames), measured in
+    units of the local chord limit (:func:`local_spacings`: ``spacing``, shorter where the
+    track bends so that no chord strays more than ``chord_error`` from it), is cut into
+    equal pieces of at most one unit (at least one piece); the vertices are the pieces' ends,
+    so a track's first vertex is at n_beg and its last at n_end. With ``chord_error`` 0 the
+    pieces are equal in arc length, ceil(L_t / spacing) of them. Batched over tracks.
 
     Args:
         tracks: (T, N, 2) pixels.
         intervals: (T, 2) inclusive (n_beg, n_end).
         spacing: the largest arc length between vertices, pixels.
+        chord_error: the largest distance of the track from a chord, pixels (0: no limit).
 
     Returns:
         frames (L,) float64, increasing within each track, and counts (T,) int64 (>= 2) of
@@ -142,8 +198,10 @@ def arc_length_frames(tracks: np.ndarray, intervals: np.ndarray, spacing: float
     """
     num, num_frames = tracks.shape[:2]
     diff = tracks[:, 1:] - tracks[:, :-1]
+    step = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)                         # (T, N − 1)
     arc = np.zeros((num, num_frames))                                            # (T, N)
-    np.cumsum(np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2), axis=1, out=arc[:, 1:])
+    np.cumsum(step * (spacing / local_spacings(tracks, spacing, chord_error)), axis=1,
+              out=arc[:, 1:])  # arc length in units of spacing / local chord limit, pixels
     rows = np.arange(num)
     beg, end = np.asarray(intervals, np.int64).T
     base, total = arc[rows, beg], arc[rows, end] - arc[rows, beg]

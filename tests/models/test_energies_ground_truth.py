@@ -21,8 +21,8 @@ from sketch2colab.models.energies.ground_truth import ground_truth_motion, groun
 from sketch2colab.models.energies.targets import build_guidance_targets
 
 EXACT_ZERO = ("key_2d", "key_3d", "sp", "gnd")  # 0 on the truth up to rounding
-# Clean strokes are the Savitzky–Golay-smoothed tracks (2D) and the truth's points every 2nd
-# frame (3D), so the truth lies a fraction of a pixel / millimetre off them: small, not 0.
+# Clean strokes (2D) and their 3D targets are one Savitzky–Golay-smoothed track, sampled by arc
+# length within a chord error of 1 px, so the truth lies about a pixel off them: small, not 0.
 NEAR_ZERO = ("tr_2d", "tr_3d")
 FLAT = {"core4d": ("sp",), "interhuman": ("sp", "cnt")}  # no active element near the truth
 

@@ -36,14 +36,43 @@ def test_points_3d_is_the_smoothed_track_at_the_vertex_frames(board):
         assert (np.diff(traj.clean_frames) > 0).all()
 
 
-def test_vertices_are_equally_spaced_in_arc_length(board):
-    clip, sb = board
-    spacing = StoryboardConfig().trajectories.spacing_fraction * sb.camera.width
+def _pieces_and_chord_errors(clip, sb, config):
+    """Per trajectory: arc length between consecutive clean vertices along the densely sampled
+    smoothed track (px), and the track's largest distance from each chord (px)."""
+    out = []
     for traj in sb.trajectories:
-        dense = sb.camera.project(smooth_tracks(clip.positions[traj.human, :, traj.joint], TrajectoryConfig()))
+        dense = sb.camera.project(smooth_tracks(clip.positions[traj.human, :, traj.joint], config))
         fine = np.arange(20 * (clip.num_frames - 1) + 1) / 20.0  # 20 samples per frame, on frames
-        arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(sample_tracks(dense[None], np.zeros(len(fine), int), fine), axis=0), axis=1))])
+        curve = sample_tracks(dense[None], np.zeros(len(fine), int), fine)  # (F, 2)
+        arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))])
         pieces = np.diff(np.interp(traj.clean_frames, fine, arc))
+        errors = []
+        for a, b, fa, fb in zip(traj.clean[:-1], traj.clean[1:], traj.clean_frames[:-1], traj.clean_frames[1:]):
+            inside = curve[(fine >= fa) & (fine <= fb)]
+            chord = b - a
+            t = np.clip((inside - a) @ chord / max(chord @ chord, 1e-12), 0.0, 1.0)
+            errors.append(np.linalg.norm(inside - (a + t[:, None] * chord), axis=1).max(initial=0.0))
+        out.append((pieces, np.array(errors)))
+    return out
+
+
+def test_vertices_are_spaced_by_arc_length_and_follow_the_bends(board):
+    clip, sb = board
+    config = StoryboardConfig().trajectories
+    spacing, tolerance = (f * sb.camera.width for f in (config.spacing_fraction,
+                                                        config.chord_error_fraction))
+    for pieces, errors in _pieces_and_chord_errors(clip, sb, config):
+        assert pieces.max() <= spacing * 1.01
+        # the sagitta bound from the discrete curvature is approximate on a sampled track
+        assert errors.max() <= 1.5 * tolerance, (errors.max(), tolerance)
+
+
+def test_without_a_chord_error_vertices_are_equally_spaced_in_arc_length(board):
+    clip, _ = board
+    cfg = StoryboardConfig.from_dict({"trajectories": {"chord_error_fraction": 0.0}})
+    sb = synthesize_storyboard(clip, OBJECTS, cfg, seed=11)
+    spacing = cfg.trajectories.spacing_fraction * sb.camera.width
+    for pieces, _ in _pieces_and_chord_errors(clip, sb, cfg.trajectories):
         assert pieces.max() <= spacing * 1.01
         if len(pieces) > 1:
             assert pieces.max() - pieces.min() < 0.02 * spacing

@@ -6,7 +6,8 @@ from scipy.signal import savgol_filter
 
 from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.storyboard.trajectories import (TrajectoryConfig, active_intervals, savgol_smooth,
-                                                  arc_length_frames, sample_tracks, smooth_tracks)
+                                                  arc_length_frames, local_spacings, sample_tracks,
+                                                  smooth_tracks)
 
 
 @pytest.mark.parametrize("deriv", [0, 1])
@@ -81,6 +82,25 @@ def test_arc_length_frames_batched_equals_one_track_at_a_time():
         assert parts[t][0] == intervals[t, 0] and parts[t][-1] == intervals[t, 1]
 
 
+def test_local_spacings_hand_computed():
+    # a right-angle corner after two 10 px steps, then a straight run: eps = 0.5 px
+    track = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [10.0, 20.0], [10.0, 30.0]])
+    limit = local_spacings(track[None], 15.0, 0.5)[0]  # (4,)
+    # corner: 2 eps / tan(45 deg) = 1 px; arc: sqrt(8 eps 10 / (pi / 2)) = 5.05 px; the smaller
+    np.testing.assert_allclose(limit, [1.0, 1.0, 15.0, 15.0])
+    # a circle of radius 100 px in 200 steps: corner 2 eps / tan(pi / 200) ~ 63.7 px,
+    # arc sqrt(8 eps r) = 20 px (the sagitta bound)
+    angle = np.linspace(0, 2 * np.pi, 201)
+    circle = 100.0 * np.stack([np.cos(angle), np.sin(angle)], -1)
+    np.testing.assert_allclose(local_spacings(circle[None], 30.0, 0.5), 20.0, rtol=1e-3)
+    assert (local_spacings(circle[None], 15.0, 0.5) == 15.0).all()  # capped by the spacing
+    assert (local_spacings(circle[None], 15.0, 0.0) == 15.0).all()  # no chord error: no limit
+    # the vertices then follow the corner: 2 vertices at most 1 px either side of it
+    frames, _ = arc_length_frames(track[None], np.array([[0, 4]]), 15.0, 0.5)
+    near = np.abs(frames - 1.0) * 10.0 <= 1.0 + 1e-9
+    assert near.sum() >= 2
+
+
 def test_sample_tracks_is_linear_between_frames():
     track = np.array([[0.0, 0.0, 0.0], [2.0, 4.0, 6.0], [2.0, 4.0, 8.0]])
     tracks = np.stack([track, -track])
@@ -89,8 +109,8 @@ def test_sample_tracks_is_linear_between_frames():
 
 
 @pytest.mark.parametrize("kwargs", [dict(joints=(0, 0)), dict(joints=(30,)), dict(joints=(3,)),
-                                    dict(spacing_fraction=0.0),
-                                    dict(savgol_window=8), dict(trim_fraction=0.6)])
+                                    dict(spacing_fraction=0.0), dict(chord_error_fraction=-0.1),
+                                    dict(chord_error_fraction=0.05), dict(savgol_window=8), dict(trim_fraction=0.6)])
 def test_bad_trajectory_config(kwargs):
     with pytest.raises(ConfigError):
         TrajectoryConfig(**kwargs)
