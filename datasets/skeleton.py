@@ -97,6 +97,12 @@ REST_OFFSETS: np.ndarray = np.concatenate(
     [np.zeros((1, 3)), REST_POSE[1:] - REST_POSE[list(PARENTS[1:])]], axis=0
 )
 
+# Height of the toe (``*_foot``) joint centre above the sole of a flat foot, metres, for the
+# rest skeleton: the joint sits inside the foot, not on the floor. The built-in generator
+# scales it with the body (``synth.body``); the energies find each body's own from its
+# foot-bone length (``models.energies.body``).
+TOE_JOINT_HEIGHT = 0.03
+
 
 def bone_lengths(positions: np.ndarray, bones: tuple[tuple[int, int], ...] = BONES) -> np.ndarray:
     """Lengths of the given bones.

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from sketch2colab.datasets.rotations import A2R, forward_kinematics, yaw_rotation
-from sketch2colab.datasets.skeleton import NUM_JOINTS, PARENTS, REST_OFFSETS
+from sketch2colab.datasets.skeleton import NUM_JOINTS, PARENTS, REST_OFFSETS, TOE_JOINT_HEIGHT
 from sketch2colab.datasets.synth import arms, torso
 from sketch2colab.datasets.synth.gait import FootGeometry, FootPlan, plan_footsteps
 
@@ -40,7 +40,7 @@ REACH_MARGIN = 0.97  # fraction of the arm length a target must be within for th
 CROUCH_COST = 0.3    # m of reach shortfall one full crouch must save to be chosen
 SQUAT_LEAN = 0.5     # rad of spine bend at a full scripted squat
 KNEE_FLOOR = 0.06    # m at scale 1: the knee joint's lowest height (kneeling on the floor)
-TOE_HEIGHT = 0.03    # m at scale 1: toe-joint centre above the sole, foot flat
+TOE_HEIGHT = TOE_JOINT_HEIGHT  # m at scale 1: toe-joint centre above the sole, foot flat
 HEEL_BACK = 0.17     # m at scale 1: heel contact point behind the toe joint
 SCREW_HOME = 0.15    # rad of inward shin rotation per rad of knee bend
 TOE_AXIS = 0.4       # tan of the metatarsal axis angle to the foot's lateral axis

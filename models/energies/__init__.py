@@ -9,7 +9,7 @@ in :func:`total_energy`. Module by role:
     polyline             soft polyline distance                             (S20, S21)
     keyframe_trajectory  E_key^2D, E_key^3D, E_tr^2D, E_tr^3D               (S22–S25)
     interaction          ψ_δ, E_cnt, E_sp, pair / surface gaps, CTMC gate  (S26–S29, S45)
-    body                 capsule radii, sole points of the feet            (S30, S31)
+    body                 capsule radii, sole points of the feet, the floor (S30–S32)
     sdf, penetration     ground / object-grid / capsule SDFs, E_pen        (S30)
     physics              E_foot, E_gnd, E_sm                               (S31–S33)
     targets              GuidanceTargets from storyboards + object table
@@ -19,7 +19,8 @@ in :func:`total_energy`. Module by role:
 """
 
 from sketch2colab.models.energies.body import (
-    BONE_RADII, HEEL_HEIGHT_FRACTIONS, JOINT_RADII, heel_heights, sole_heights,
+    BONE_RADII, HEEL_HEIGHT_FRACTIONS, JOINT_RADII, TOE_HEIGHT_FRACTIONS, floor_depth,
+    heel_heights, sole_heights, toe_heights,
 )
 from sketch2colab.models.energies.config import DEFAULT_CONFIG, EnergyConfig
 from sketch2colab.models.energies.gates import (
@@ -61,10 +62,10 @@ from sketch2colab.models.energies.weights import TERM_NAMES, TimeWeights, time_w
 __all__ = [
     "BONE_RADII", "CTMC_STATES", "DEFAULT_CONFIG", "DEFAULT_TARGET_CONFIG", "EnergyConfig",
     "FOOT_CONTACT_JOINTS", "GuidanceTargets", "HEEL_HEIGHT_FRACTIONS", "JOINT_RADII", "SDFGrid",
-    "TERM_NAMES", "TargetConfig", "TimeWeights", "active_mean", "body_gaps", "build_guidance_targets",
+    "TERM_NAMES", "TOE_HEIGHT_FRACTIONS", "TargetConfig", "TimeWeights", "active_mean", "body_gaps", "build_guidance_targets",
     "capsule_axis_samples", "capsule_body_sdf", "capsule_sample_radii", "clip_per_clip_norm",
     "contact_distances", "contact_energy", "contact_windows", "ctmc_contact_gate",
-    "energy_terms", "exact_vjp", "foot_skating_energy", "frame_features", "gate_parameter",
+    "energy_terms", "exact_vjp", "floor_depth", "foot_skating_energy", "frame_features", "gate_parameter",
     "gather_keyframe_joints", "gather_trajectory_joints", "grid_sdf", "ground_energy",
     "ground_sdf", "guard_scale", "heel_heights", "huber", "joint_anchor_distances",
     "joint_joint_distances", "joint_surface_distances", "keyframe_energy_2d",
@@ -73,7 +74,7 @@ __all__ = [
     "point_segment_distances", "project_clip_points", "raw_guidance", "safe_norm",
     "sample_object_surface", "savgol_smooth", "scale_3d", "sdf_grids_from_records",
     "smoothness_energy", "soft_polyline_distance", "sole_heights", "spacing_distances",
-    "spacing_energy", "stance_mask", "time_gate", "time_weights", "total_energy",
+    "spacing_energy", "stance_mask", "time_gate", "time_weights", "toe_heights", "total_energy",
     "trajectory_activity", "trajectory_energy_2d", "trajectory_energy_3d",
     "trajectory_quality_gate", "trajectory_weights_2d", "without_perturbations",
     "world_to_object",

@@ -10,6 +10,10 @@ Surfaces and fields (see :mod:`.sdf`):
 * objects: surface points sampled once from each mesh in the object frame
   (:func:`sample_object_surface`) and moved by the object's pose every frame.
 * D_scene = min(ground plane, object SDFs); an object's own SDF is left out for its samples.
+  The ground plane of the human samples is y = 0 (the lowest joint's level, which the tapered
+  feet rest on); that of the object samples is the floor people stand on,
+  :func:`.body.floor_depth` below it (deviation: one plane y = 0 put every object resting on
+  the floor ≈ 3 cm into it).
 * D_body^(h): the capsule body of human h; each body's samples are tested against every
   other body (ordered pairs h ≠ h').
 
@@ -29,7 +33,7 @@ import trimesh
 
 from sketch2colab.datasets.rotations import Q2R
 from sketch2colab.models.energies.config import DEFAULT_CONFIG, EnergyConfig
-from sketch2colab.models.energies.body import BONE_RADIUS_LIST
+from sketch2colab.models.energies.body import BONE_RADIUS_LIST, floor_depth
 from sketch2colab.models.energies.sdf import (
     SDFGrid, body_gaps, capsule_axis_samples, capsule_sample_radii, ground_sdf, max_sample_radii,
     nearest_object_sdf, object_sdf,
@@ -87,10 +91,11 @@ def _human_scene_depth(samples: torch.Tensor, radii: torch.Tensor,
 
 
 def _object_scene_depth(points: torch.Tensor, object_poses: torch.Tensor, grids: SDFGrid,
-                        object_mask: torch.Tensor | None) -> torch.Tensor:
-    """Scene SDF (B, O, N, P) at object samples (B, O, N, P, 3), own object excluded."""
+                        object_mask: torch.Tensor | None, floor: torch.Tensor) -> torch.Tensor:
+    """Scene SDF (B, O, N, P) at object samples (B, O, N, P, 3), own object excluded; the
+    ground plane is ``floor`` (B,) metres below y = 0."""
     b, o, n, p, _ = points.shape
-    scene = ground_sdf(points)
+    scene = ground_sdf(points) + floor.view(b, 1, 1, 1)
     if o > 1:
         flat = points.permute(0, 2, 1, 3, 4).reshape(b, n, o * p, 3)  # (B, N, O·P, 3)
         other = object_sdf(flat, object_poses, grids).reshape(b, o, n, o, p)  # field, ., sample
@@ -139,8 +144,9 @@ def penetration_energy(positions: torch.Tensor, s_3d: torch.Tensor,
         total = total + cfg.lambda_hh * _squared_depth(gaps, s_3d).flatten(1).sum(1)
     if grids is not None:
         points = _object_world_points(object_poses, object_points)  # (B, O, N, P, 3)
-        terms = _squared_depth(_object_scene_depth(points, object_poses, grids, object_mask),
-                               s_3d)  # (B, O, N, P)
+        floor = floor_depth(positions, human_mask)  # (B,)
+        terms = _squared_depth(_object_scene_depth(points, object_poses, grids, object_mask,
+                                                   floor), s_3d)  # (B, O, N, P)
         real = (torch.ones_like(terms[:, :, 0, 0], dtype=torch.bool) if object_mask is None
                 else object_mask)
         total = total + torch.where(real[:, :, None, None], terms, 0.0).flatten(1).sum(1)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from sketch2colab.datasets.skeleton import ANKLES, FEET
-from sketch2colab.models.energies.body import sole_heights
+from sketch2colab.models.energies.body import floor_depth, sole_heights
 from sketch2colab.models.energies.config import DEFAULT_CONFIG, EnergyConfig
 from sketch2colab.models.energies.normalization import active_mean
 
@@ -29,25 +29,29 @@ def _human_rows(mask: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
 
 
 def stance_mask(positions: torch.Tensor, s_3d: torch.Tensor,
-                cfg: EnergyConfig = DEFAULT_CONFIG) -> torch.Tensor:
+                cfg: EnergyConfig = DEFAULT_CONFIG,
+                human_mask: torch.Tensor | None = None) -> torch.Tensor:
     """The stance indicator of Eq. (S31): ỹ_{n,f} < ε_z and |ṽ^y_{n,f}| < ε_v (no gradient).
 
-    ỹ = y/s_3D is the height of f's sole point (:func:`.body.sole_heights`). Deviation: (S31)
-    writes the joint height z; for the heel that is the ankle, which never comes within ε_z
-    s_3D ≈ 4 mm of the floor (it rests h_heel ≈ 6 cm above it), so heels never counted. The
-    toe's sole point is its joint. Velocities are in s_3D per frame.
+    ỹ = y/s_3D is the height of f's sole point above the floor (:func:`.body.sole_heights`).
+    Deviation: (S31) writes the joint height z; for the heel that is the ankle, which never
+    comes within ε_z s_3D ≈ 4 mm of the floor (it rests h_heel ≈ 6 cm above it), so heels
+    never counted; and a toe joint rests above y = 0 by its foot's thickness less the
+    thinnest foot's (up to 6 mm between the built-in generator's people), so the thicker-
+    footed person's toes never counted either. Velocities are in s_3D per frame.
 
     Args:
         positions: (B, H, N, 22, 3) metres, N >= 2.
         s_3d: (B,) metres.
         cfg: supplies ε_z, ε_v.
+        human_mask: (B, H) bool, real humans (default: all); padded ones do not move the floor.
 
     Returns:
         (B, H, N − 1, 4) bool, feet in :data:`FOOT_CONTACT_JOINTS` order, frames n = 0..N − 2.
     """
     with torch.no_grad():
         scale = s_3d.view(-1, 1, 1, 1)
-        height = sole_heights(positions)[:, :, :-1] / scale  # (B, H, N − 1, 4)
+        height = sole_heights(positions, human_mask)[:, :, :-1] / scale  # (B, H, N − 1, 4)
         up = positions[..., list(FOOT_CONTACT_JOINTS), _UP]  # (B, H, N, 4)
         rise = (up[:, :, 1:] - up[:, :, :-1]) / scale
         return (height < cfg.eps_z) & (rise.abs() < cfg.eps_v)
@@ -71,7 +75,7 @@ def foot_skating_energy(positions: torch.Tensor, s_3d: torch.Tensor,
     """
     feet = positions[..., list(FOOT_CONTACT_JOINTS), :] / s_3d.view(-1, 1, 1, 1, 1)  # (B,H,N,4,3)
     velocity = feet[:, :, 1:] - feet[:, :, :-1]  # (B, H, N − 1, 4, 3)
-    stance = stance_mask(positions, s_3d, cfg)
+    stance = stance_mask(positions, s_3d, cfg, human_mask)
     slide = velocity[..., list(_HORIZONTAL)].square().sum(-1)  # (B, H, N − 1, 4)
     real = _human_rows(human_mask, slide).expand_as(stance)
     return active_mean(slide * stance, real)
@@ -83,7 +87,10 @@ def ground_energy(positions: torch.Tensor, s_3d: torch.Tensor,
                   human_mask: torch.Tensor | None = None) -> torch.Tensor:
     """E_gnd of Eq. (S32): [−y/s_3D]_+² over feet and designated object support anchors.
 
-    The feet are :data:`FOOT_CONTACT_JOINTS`; Z = (feet + support anchors) × frames.
+    The feet are :data:`FOOT_CONTACT_JOINTS` (their joints stay above y = 0, the lowest
+    joint's level). Deviation for the support anchors: y is measured from the floor people
+    stand on, :func:`.body.floor_depth` below y = 0 (an object resting on the floor is that
+    far below the lowest joint, ≈ 3 cm). Z = (feet + support anchors) × frames.
 
     Args:
         positions: (B, H, N, 22, 3) metres.
@@ -102,7 +109,8 @@ def ground_energy(positions: torch.Tensor, s_3d: torch.Tensor,
     total = terms.flatten(1).sum(1)
     count = real.flatten(1).sum(1).to(terms.dtype)
     if anchors is not None:
-        below = (-anchors[..., _UP] / scale).clamp_min(0.0).square()  # (B, O, N, K_o)
+        floor = floor_depth(positions, human_mask).view(-1, 1, 1, 1)
+        below = (-(anchors[..., _UP] + floor) / scale).clamp_min(0.0).square()  # (B, O, N, K_o)
         chosen = support_mask[:, :, None, :].expand_as(below)
         total = total + torch.where(chosen, below, 0.0).flatten(1).sum(1)
         count = count + chosen.flatten(1).sum(1)

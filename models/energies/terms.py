@@ -183,7 +183,7 @@ def frame_features(motion: Mapping[str, torch.Tensor], targets: GuidanceTargets
         real = targets.object_mask.repeat_interleave(anchors.shape[3], 1)  # (B, O·K_o)
         nearest = dist.masked_fill(~real[:, None, None, None], float("inf")).amin(-1)
         anchor = torch.where(real.any(1).view(b, 1, 1, 1), nearest, 0.0)
-    feet = sole_heights(pos).permute(0, 2, 1, 3)  # (B, N, H, 4)
+    feet = sole_heights(pos, targets.human_mask).permute(0, 2, 1, 3)  # (B, N, H, 4)
     window = targets.contact_window.permute(0, 3, 1, 2).to(pos.dtype)  # (B, N, H, 2)
     return {"hand_object": hands / s_3d * human, "hand_anchor": anchor / s_3d * human,
             "foot_ground": feet / s_3d * human, "contact_window": window * human,

@@ -23,7 +23,8 @@ Two entry points:
       body_sdf    D_body^(2)(p) for p ∈ S_body^(1),n  followed by  D_body^(1)(p) for p ∈ S_body^(2),n
 
 - :func:`penetration_from_motion` evaluates the capsule bodies, ground plane and object SDF
-  grids of :mod:`sketch2colab.models.energies` (the S30 implementation) with s_3D = 1, λ_hh = 1.
+  grids of :mod:`sketch2colab.models.energies` (the S30 implementation) with s_3D = 1, λ_hh = 1;
+  objects meet the floor people stand on, ``energies.floor_depth`` below y = 0.
 """
 
 from __future__ import annotations

@@ -6,12 +6,12 @@ import pytest
 import torch
 
 from factories import make_energy_batch, make_still_clip
-from sketch2colab.datasets.skeleton import ANKLES, FEET, REST_OFFSETS
+from sketch2colab.datasets.skeleton import ANKLES, FEET, REST_OFFSETS, TOE_JOINT_HEIGHT
 from sketch2colab.models.energies import (
     BONE_RADII, HEEL_HEIGHT_FRACTIONS, JOINT_RADII, SDFGrid, body_gaps, capsule_axis_samples,
-    capsule_body_sdf, capsule_sample_radii, contact_distances, foot_skating_energy,
+    capsule_body_sdf, capsule_sample_radii, contact_distances, floor_depth, foot_skating_energy,
     ground_energy, heel_heights, penetration_energy, sole_heights, spacing_distances,
-    spacing_energy,
+    spacing_energy, toe_heights,
 )
 from sketch2colab.models.energies.body import FOOT_BONES
 from sketch2colab.models.energies.physics import stance_mask
@@ -40,6 +40,41 @@ def test_heel_height_is_the_rest_skeletons_ankle_above_its_toe_joint():
         torch.testing.assert_close(sole[:, 2:], pos[0, 0, :, list(FEET), 1])
 
 
+def test_soles_of_two_bodies_with_different_feet_rest_on_one_floor():
+    # ingest's floor (y = 0) is the thinnest foot's planted toe joint; the floor people stand
+    # on lies TOE_JOINT_HEIGHT * size below it, and a 1.1x body's toe joints rest 3 mm higher
+    small = _standing(1.0)[0, 0]
+    small[..., 1] -= small[:, list(FEET), 1].amin()  # toe joints exactly at y = 0
+    large = _standing(1.1)[0, 0]
+    large[..., 1] -= large[:, list(FEET), 1].amin() - 0.1 * TOE_JOINT_HEIGHT
+    large[..., 0] += 1.0
+    pos = torch.stack([small, large])[None]  # (1, 2, N, 22, 3)
+    torch.testing.assert_close(toe_heights(pos)[0], _t([[0.03, 0.03], [0.033, 0.033]]))
+    torch.testing.assert_close(floor_depth(pos), _t([0.03]))
+    # flat feet: heel and toe soles at the toe joints' heights less each body's lift (the rest
+    # skeleton's left toe joint sits 2 mm above its right one)
+    flat = pos[0, :, :, list(FEET), 1] - _t([0.0, 0.1 * TOE_JOINT_HEIGHT])[:, None, None]
+    sole = sole_heights(pos)[0]  # (H, N, 4)
+    torch.testing.assert_close(sole[..., :2], flat)
+    torch.testing.assert_close(sole[..., 2:], flat)
+    assert flat[:, :, 1].abs().max() < 1e-12
+    # a padded slot (any values) does not move the floor
+    padded = torch.cat([pos, 0.5 * pos[:, :1]], 1)
+    mask = torch.tensor([[True, True, False]])
+    torch.testing.assert_close(floor_depth(padded, mask), _t([0.03]))
+    assert floor_depth(padded).item() == pytest.approx(0.015)
+    # so both people's heels and toes are in stance, and E_gnd's supports meet that floor
+    s_3d = _t([0.27])
+    assert stance_mask(pos, s_3d).all()
+    anchors = torch.full((1, 1, 3, 2, 3), 0.0, dtype=torch.float64)
+    anchors[..., 1] = -0.03  # an object's base on the floor people stand on
+    support = torch.ones(1, 1, 2, dtype=torch.bool)
+    assert ground_energy(pos, s_3d, anchors, support).item() < 1e-12  # rounding of d
+    anchors[..., 1] = -0.04  # 1 cm under it: 6 of 6 + 12 foot samples
+    assert ground_energy(pos, s_3d, anchors, support).item() == pytest.approx(
+        6 * (0.01 / 0.27) ** 2 / (6 + 2 * 3 * 4), rel=1e-5)  # float32 clip: d to ~1e-8 m
+
+
 def test_resting_feet_do_not_penetrate_the_floor():
     pos = _standing(frames=2)
     pos[..., 1] -= pos[..., list(FEET), 1].amin()  # toe joints exactly on the floor
@@ -64,11 +99,22 @@ def test_stance_is_detected_at_heels_and_toes_on_ground_truth(ground_truth_clips
         s_3d = _t([scales.s_3d(c.positions) for c in clips])
         stance = stance_mask(pos, s_3d)  # (B, H, N − 1, 4): L/R heel, L/R toe
         toe = pos[..., list(FEET), :]
-        planted = (toe[:, :, :-1, :, 1] < 1e-6) & ((toe[:, :, 1:] - toe[:, :, :-1]).norm(dim=-1)
-                                                  < 1e-6)  # the generator's planted feet
+        # the generator's planted feet: a toe joint at rest at its person's resting height
+        # (people's feet differ in thickness, so only the thinnest rest at y = 0)
+        rest = toe[..., 1].amin(dim=(2, 3), keepdim=True)  # (B, H, 1, 1)
+        planted = ((toe[:, :, :-1, :, 1] - rest < 1e-6)
+                   & ((toe[:, :, 1:] - toe[:, :, :-1]).norm(dim=-1) < 1e-6))
+        assert (rest[:, :, 0, 0].amax(1) - rest[:, :, 0, 0].amin(1) > 1e-4).any()
         assert planted.float().mean() > 0.5
+        # flat: the ankle too at rest at its lowest (a planted toe with the heel raised or
+        # rolling is no heel stance)
+        ankle = pos[..., list(ANKLES), :]
+        low = ankle[..., 1].amin(dim=2, keepdim=True)  # (B, H, 1, 2)
+        flat = planted & (ankle[:, :, :-1, :, 1] - low < 1e-6) & (
+            (ankle[:, :, 1:] - ankle[:, :, :-1]).norm(dim=-1) < 1e-6)
+        assert flat.float().mean() > 0.4
         heels, toes = stance[..., :2], stance[..., 2:]
-        assert heels[planted].all() and toes[planted].all()
+        assert heels[flat].all() and toes[planted].all()
         ankle_height = pos[:, :, :-1, list(ANKLES), 1] / s_3d.view(-1, 1, 1, 1)
         assert (ankle_height > 0.015).all()  # the printed z test would never find heel stance
 

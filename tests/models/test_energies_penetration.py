@@ -7,9 +7,10 @@ import torch
 from factories import make_box_asset, make_energy_batch
 from sketch2colab.datasets.object_table import build_object_record
 from sketch2colab.datasets.rotations import A2Q, Q2R
+from sketch2colab.datasets.skeleton import TOE_JOINT_HEIGHT
 from sketch2colab.models.energies import (
-    BONE_RADII, EnergyConfig, SDFGrid, capsule_axis_samples, capsule_body_sdf, grid_sdf,
-    object_sdf, penetration_energy, sample_object_surface, sdf_grids_from_records,
+    BONE_RADII, EnergyConfig, SDFGrid, capsule_axis_samples, capsule_body_sdf, floor_depth,
+    grid_sdf, object_sdf, penetration_energy, sample_object_surface, sdf_grids_from_records,
     world_to_object,
 )
 from sketch2colab.models.energies.sdf import capsule_sample_radii, nearest_object_sdf
@@ -103,10 +104,13 @@ def test_penetration_is_zero_when_nothing_overlaps():
 def test_penetration_hand_computed_object_below_ground():
     b = make_energy_batch(clips=1, num_frames=4)
     pos, poses = _apart_and_lifted(b)
-    poses[..., 1] = 0.1  # box centre 0.1 m up: its 4 bottom corners are 0.1 m below ground
+    poses[..., 1] = 0.1  # box centre 0.1 m up: its 4 bottom corners are 0.1 m below y = 0
     e = penetration_energy(pos, b["s_3d"], poses, b["object_points"], _grids(b))
     count = 4 * (2 * 63 + 8)  # N · (H · 21 · S + O · P)
-    expected = 4 * 4 * (0.1 / b["s_3d"].item()) ** 2 / count
+    # objects meet the floor people stand on, TOE_JOINT_HEIGHT below the rest-size bodies'
+    # toe joints (y = 0): the corners are 0.1 − 0.03 m into it
+    torch.testing.assert_close(floor_depth(pos), _t([TOE_JOINT_HEIGHT]))
+    expected = 4 * 4 * ((0.1 - TOE_JOINT_HEIGHT) / b["s_3d"].item()) ** 2 / count
     assert e.item() == pytest.approx(expected)
     ground_only = penetration_energy(pos, b["s_3d"])
     assert ground_only.item() == 0.0
@@ -211,7 +215,8 @@ def _brute_force_penetration(pos, s_3d, poses, points, grids, cfg=EnergyConfig()
     depth = capsule_body_sdf(samples, pos.roll(1, dims=1)) - radii
     total = total + cfg.lambda_hh * (-depth / scale).clamp_min(0).square().flatten(1).sum(1)
     world = points[:, :, None] @ Q2R(poses[..., 3:]).transpose(-1, -2) + poses[..., None, :3]
-    total = total + (-world[..., 1] / scale).clamp_min(0).square().flatten(1).sum(1)
+    floor = floor_depth(pos).view(-1, 1, 1, 1)  # objects meet the floor people stand on
+    total = total + (-(world[..., 1] + floor) / scale).clamp_min(0).square().flatten(1).sum(1)
     return total / (n * (h * m + points.shape[1] * points.shape[2]))
 
 

@@ -218,7 +218,9 @@ def test_energy_terms_gradients_match_finite_differences(ground_truth_clips):
                      for k, v in motion.items()}
         leaves = {k: v.clone().requires_grad_() for k, v in motion.items()}
         terms = energy_terms(leaves, t)
-        eps = 1e-6
+        # E_foot's stance mask is a step function: the step must not flip a sole across ε_z
+        # (with 1e-6 one InterHuman sole, 2e-6 s_3D from it, flipped)
+        eps = 1e-7
         plus = energy_terms({k: v + eps * direction[k] for k, v in motion.items()}, t)
         minus = energy_terms({k: v - eps * direction[k] for k, v in motion.items()}, t)
         for name in TERM_NAMES:

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from factories import make_clip
+from sketch2colab.datasets.skeleton import TOE_JOINT_HEIGHT
 from sketch2colab.models.energies import SDFGrid, capsule_axis_samples, capsule_body_sdf, ground_sdf
 from sketch2colab.models.energies.sdf import capsule_sample_radii
 from sketch2colab.models.metrics import (
@@ -118,7 +119,9 @@ def test_penetration_from_motion_with_an_object_sunk_into_the_floor():
                            dtype=torch.float64)[None, None]  # (1, 1, 8, 3)
     value = penetration_from_motion(positions, poses, corners, _box_grid(), capsule_samples=1)
     humans, objects = 2 * 2 * 21, 2 * 8  # samples over time: H N M and O N P
-    assert float(value[0]) == pytest.approx(2 * 4 * 0.1 ** 2 / (humans + objects))
+    # the floor people stand on: TOE_JOINT_HEIGHT below the rest-size bodies' toe joints
+    depth = 0.1 - TOE_JOINT_HEIGHT
+    assert float(value[0]) == pytest.approx(2 * 4 * depth ** 2 / (humans + objects))
     assert float(penetration_from_motion(positions, capsule_samples=1)[0]) == 0.0
 
 
