@@ -6,8 +6,8 @@ from scipy.signal import savgol_filter
 
 from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.storyboard.trajectories import (TrajectoryConfig, active_intervals, savgol_smooth,
-                                                  arc_length_frames, local_spacings, sample_tracks,
-                                                  smooth_tracks)
+                                                  MIN_SPACING_RATIO, arc_length_frames, local_spacings,
+                                                  sample_tracks, smooth_tracks)
 
 
 @pytest.mark.parametrize("deriv", [0, 1])
@@ -85,20 +85,29 @@ def test_arc_length_frames_batched_equals_one_track_at_a_time():
 def test_local_spacings_hand_computed():
     # a right-angle corner after two 10 px steps, then a straight run: eps = 0.5 px
     track = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [10.0, 20.0], [10.0, 30.0]])
-    limit = local_spacings(track[None], 15.0, 0.5)[0]  # (4,)
-    # corner: 2 eps / tan(45 deg) = 1 px; arc: sqrt(8 eps 10 / (pi / 2)) = 5.05 px; the smaller
-    np.testing.assert_allclose(limit, [1.0, 1.0, 15.0, 15.0])
+    limit, knots = local_spacings(track[None], 15.0, 0.5)  # (1, 4), (1, 5)
+    # the corner's own bound 2 eps / tan(45 deg) = 1 px is under MIN_SPACING_RATIO * 15 px and
+    # both its steps are long: it becomes a knot; the arc bound sqrt(8 eps 10 / (pi / 2))
+    # = 5.05 px still limits its two steps
+    assert knots.tolist() == [[False, True, False, False, False]]
+    np.testing.assert_allclose(limit[0], [np.sqrt(80 / np.pi), np.sqrt(80 / np.pi), 15.0, 15.0])
+    frames, counts = arc_length_frames(track[None], np.array([[0, 4]]), 15.0, 0.5)
+    assert 1.0 in frames.tolist() and counts.tolist() == [len(frames)]  # a vertex on the knot
+    assert (np.diff(frames) > 0).all() and frames[0] == 0.0 and frames[-1] == 4.0
     # a circle of radius 100 px in 200 steps: corner 2 eps / tan(pi / 200) ~ 63.7 px,
     # arc sqrt(8 eps r) = 20 px (the sagitta bound)
     angle = np.linspace(0, 2 * np.pi, 201)
     circle = 100.0 * np.stack([np.cos(angle), np.sin(angle)], -1)
-    np.testing.assert_allclose(local_spacings(circle[None], 30.0, 0.5), 20.0, rtol=1e-3)
-    assert (local_spacings(circle[None], 15.0, 0.5) == 15.0).all()  # capped by the spacing
-    assert (local_spacings(circle[None], 15.0, 0.0) == 15.0).all()  # no chord error: no limit
-    # the vertices then follow the corner: 2 vertices at most 1 px either side of it
-    frames, _ = arc_length_frames(track[None], np.array([[0, 4]]), 15.0, 0.5)
-    near = np.abs(frames - 1.0) * 10.0 <= 1.0 + 1e-9
-    assert near.sum() >= 2
+    limit, knots = local_spacings(circle[None], 30.0, 0.5)
+    np.testing.assert_allclose(limit, 20.0, rtol=1e-3)
+    assert not knots.any()
+    assert (local_spacings(circle[None], 15.0, 0.5)[0] == 15.0).all()  # capped by the spacing
+    assert (local_spacings(circle[None], 15.0, 0.0)[0] == 15.0).all()  # no chord error: no limit
+    # a tight bend of short steps is floored at MIN_SPACING_RATIO * spacing (no knots of
+    # sub-pixel segments), and never makes knots
+    wiggle = np.stack([0.5 * np.arange(30.0), 0.4 * (np.arange(30) % 2)], -1)  # 0.64 px steps
+    limit, knots = local_spacings(wiggle[None], 15.0, 0.5)
+    assert np.isclose(limit.min(), MIN_SPACING_RATIO * 15.0) and not knots.any()
 
 
 def test_sample_tracks_is_linear_between_frames():
