@@ -105,15 +105,17 @@ def main() -> None:
     args = _arguments()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         data = build_data(args.workdir or Path(tmp), args.sequences, args.stride)
         print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); data built in "
-              f"{time.perf_counter() - start:.1f} s: "
+              f"{time.perf_counter() - start:.1f} s wall, {time.process_time() - cpu:.1f} s CPU "
+              "(this process): "
               + ", ".join(f"{len(c)} {s} clips" for s, (c, _, _) in data.items()))
         for source, (clips, boards, objects) in data.items():
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             print_report(source, batched_report(clips, boards, objects, args))
-            print(f"  ({time.perf_counter() - start:.1f} s)")
+            print(f"  ({time.perf_counter() - start:.1f} s wall, "
+                  f"{time.process_time() - cpu:.1f} s CPU)")
         for source, (clips, boards, objects) in data.items():
             baseline_report(source, clips, boards, objects, args.sigma)
 
