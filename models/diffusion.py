@@ -36,13 +36,25 @@ StepCallback = Callable[[int, torch.Tensor], None]
 
 @dataclass(frozen=True)
 class VPConfig:
-    """The VP schedule of Supp. S4.2: β linear from ``beta_start`` to ``beta_end`` over ``num_steps``."""
+    """The VP schedule of Supp. S4.2: β linear from ``beta_start`` to ``beta_end`` over ``num_steps``.
+
+    ``clip_z0`` (sampling only, not in the paper; 0 = off): DDPM / DDIM clamp the predicted clean
+    latent ẑ_0 to [−clip_z0, clip_z0] before each update and use the ε consistent with it
+    (guided-diffusion's ``clip_denoised``). The latents are standardised (``models/latents.py``),
+    so a bound just above the data's largest |z̃| (about 4.9 on the built-in data) only removes
+    predictions no clip has: at large τ, ẑ_0 = (z − √(1 − ᾱ) ε̂) / √ᾱ multiplies the error of ε̂
+    by up to 1 / √ᾱ_T ≈ 160, and an under-trained teacher's DDIM samples otherwise leave the data's
+    range (std 12 instead of 1 measured on a tiny run).
+    """
 
     beta_start: float = 1e-4
     beta_end: float = 2e-2
     num_steps: int = 1000
+    clip_z0: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.clip_z0 < 0:
+            raise ConfigError(f"clip_z0 must be >= 0 (0 = off), got {self.clip_z0}")
         if not 0.0 < self.beta_start < self.beta_end < 1.0:
             raise ConfigError(f"need 0 < beta_start < beta_end < 1, got {self.beta_start}, {self.beta_end}")
         if self.num_steps < 2:
@@ -93,6 +105,12 @@ class VPSchedule:
         """ẑ_0 = (z_τ − √(1 − ᾱ_τ) ε̂) / √ᾱ_τ."""
         ab = self._expand(self.alpha_bar(tau), z)
         return (z - (1.0 - ab).sqrt() * eps_hat) / ab.sqrt()
+
+    def clip_eps(self, z: torch.Tensor, eps_hat: torch.Tensor, tau: torch.Tensor, bound: float) -> torch.Tensor:
+        """The ε whose ẑ_0 is ``predict_z0(z, eps_hat, tau)`` clamped to [−bound, bound] (see VPConfig)."""
+        ab = self._expand(self.alpha_bar(tau), z)
+        z0 = self.predict_z0(z, eps_hat, tau).clamp(-bound, bound)
+        return (z - ab.sqrt() * z0) / (1.0 - ab).sqrt()
 
     def pf_velocity(self, z: torch.Tensor, tau: torch.Tensor, eps_hat: torch.Tensor) -> torch.Tensor:
         """Eq. (S7): v^PF = −½ β(τ) (z_τ − ε̂ / √(1 − ᾱ_τ)) = dz/dτ of the probability-flow ODE.

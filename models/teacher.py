@@ -119,6 +119,8 @@ class DiffusionTeacher(nn.Module):
 
         def eps_fn(z: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
             eps = self.guided_eps(z, tau, cond, entity_mask, cache["distances"], guidance_weight)
+            if self.schedule.config.clip_z0 > 0:
+                eps = self.schedule.clip_eps(z, eps, tau, self.schedule.config.clip_z0)
             cache["distances"] = distances_from_estimate(decode, self.schedule.predict_z0(z, eps, tau).float(),
                                                          entity_mask)
             return eps * keep

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from sketch2colab.models.denoiser import DenoiserConfig
-from sketch2colab.models.diffusion import VPConfig
+from sketch2colab.datasets.errors import ConfigError
+from sketch2colab.models.diffusion import VPConfig, VPSchedule
 from sketch2colab.models.teacher import DiffusionTeacher, masked_mse, per_clip_normal
 
 from generation_factories import D_LAT, EMB, H, O, SIL, SMALL, T, fake_decode, make_conditions
@@ -57,6 +58,26 @@ def test_samples_are_seeded_per_clip_whatever_the_batch():
     assert torch.equal(run(torch.tensor([0, 1]), [11, 12]), both)
     assert not torch.allclose(run(torch.tensor([0, 1]), [13, 12])[0], both[0])
     assert float(both[1, :, 2].abs().max()) == 0.0  # an absent slot stays empty
+
+
+@pytest.mark.parametrize("sampler, steps", [("ddim", 4), ("ddpm", 1000)])
+def test_clip_z0_keeps_the_sample_within_its_bound(sampler, steps):
+    teacher = make_teacher().eval()
+    cond, mask = make_conditions(1), torch.ones(1, 3, dtype=torch.bool)
+    teacher.guided_eps = lambda z, *args: torch.full_like(z, 3.0)  # ε̂ far from any noise: ẑ_0 far out
+
+    def run(clip):
+        teacher.schedule = VPSchedule(VPConfig(clip_z0=clip))
+        gens = [torch.Generator().manual_seed(0)]
+        return teacher.sample(cond, mask, (T, 3, D_LAT), fake_decode, gens, sampler=sampler, steps=steps)
+    assert float(run(0.5).abs().max()) <= 0.5 + 1e-5  # the last update returns ẑ_0 itself (ᾱ_0 = 1)
+    assert float(run(0.0).abs().max()) > 0.5
+    z, eps, tau = torch.randn(2, 4), 3.0 * torch.randn(2, 4), torch.tensor([0.3, 0.9])
+    clipped = VPSchedule(VPConfig(clip_z0=1.0))
+    z0 = clipped.predict_z0(z, clipped.clip_eps(z, eps, tau, 1.0), tau)
+    torch.testing.assert_close(z0, clipped.predict_z0(z, eps, tau).clamp(-1.0, 1.0))
+    with pytest.raises(ConfigError, match="clip_z0"):
+        VPConfig(clip_z0=-1.0)
 
 
 def test_ddpm_needs_the_full_grid_and_unknown_samplers_are_refused():
