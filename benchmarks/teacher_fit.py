@@ -66,7 +66,8 @@ def build_data(out: Path, sequences: int, seed: int) -> tuple[Path, Path]:
     if not (motion / "meta" / "info.json").is_file():
         steps.append(["ingest", "--source", "core4d", "--root", str(raw / "core4d"), "--out", str(motion),
                       "--clip-frames", "120", "--stride", "60", "--seed", str(seed)])
-    steps.append(["storyboard", "--motion", str(motion), "--out", str(sb), "--seed", str(seed)])
+    if not (sb / "meta" / "info.json").is_file():  # a finished folder is reused as it is, like the others
+        steps.append(["storyboard", "--motion", str(motion), "--out", str(sb), "--seed", str(seed)])
     for argv in steps:
         if s2c(argv):
             raise SystemExit(f"s2c {' '.join(argv)} failed")
