@@ -27,32 +27,14 @@ events) through :func:`storyboard_contact_windows`, the one place that reads the
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import numpy as np
 import torch
 
 from sketch2colab.datasets.skeleton import ANKLES, FEET, WRISTS
-from sketch2colab.storyboard.types import Event, Storyboard
+from sketch2colab.models.energies.targets import contact_windows
+from sketch2colab.storyboard.types import Storyboard
 
 MIN_FEATURE_STD = 1e-2
-
-try:
-    from sketch2colab.models.energies.targets import contact_windows
-except ImportError:  # issue 15's storyboard-only targets are not on main yet; drop this fallback when they land
-    def contact_windows(events: Sequence[Event], num_humans: int, num_frames: int) -> np.ndarray:
-        """(H, 2, N) bool: each hand's frames between its contact onsets and offsets (the
-        semantics of issue 15's ``energies.targets.contact_windows``: a hand is in contact while
-        more onsets than offsets have happened; an offset with no onset before it ran from frame 0)."""
-        delta = np.zeros((num_humans, 2, num_frames), np.int64)
-        signs = {"contact_onset": 1, "contact_offset": -1}
-        for event in events:
-            if event.kind in signs and event.joint in WRISTS and 0 <= event.human < num_humans \
-                    and 0 <= event.frame < num_frames:
-                delta[event.human, WRISTS.index(event.joint), event.frame] += signs[event.kind]
-        running = np.cumsum(delta, -1)
-        start = np.maximum(0, -running.min(-1, initial=0))
-        return running + start[..., None] > 0
 
 
 def storyboard_contact_windows(storyboard: Storyboard, max_humans: int) -> np.ndarray:
