@@ -50,7 +50,7 @@ from sketch2colab.datasets.motion import MotionClip
 from sketch2colab.datasets.rotations import Q2R
 from sketch2colab.datasets.skeleton import WRISTS
 from sketch2colab.datasets.synth.phase_labels import CORE4D_PHASE_FILE, INTERHUMAN_PHASE_DIR, read_phase_labels
-from sketch2colab.models.energies.interaction import CTMC_STATES
+from sketch2colab.models.energies.interaction import CTMC_STATES, ctmc_contact_gate, gate_parameter
 from sketch2colab.storyboard.events import hand_object_distances
 
 STATE_NAMES: dict[int, tuple[str, ...]] = {
@@ -252,6 +252,30 @@ def frames_from_latent(per_step: torch.Tensor, num_frames: int) -> torch.Tensor:
     if num_frames % t:
         raise ValueError(f"{num_frames} frames do not split into {t} latent steps")
     return per_step.repeat_interleave(num_frames // t, dim=-2)
+
+
+def frame_contact_gate(occupancy: torch.Tensor, num_frames: int, w_cnt: float, w_hold: float,
+                       iteration: int | None = None) -> torch.Tensor:
+    """The per-frame S45 gate g_n = w_cnt π_n(contact) + w_hold π_n(hold) from π per latent step.
+
+    π(contact) and π(hold) are the masses of the contact-like and hold-like states
+    (:func:`state_groups`, via :func:`level_occupancy`: S = 2's hold group is empty; S = 4, 5
+    count release with contact), spread over each latent step's frames (:func:`frames_from_latent`)
+    and passed to ``energies.ctmc_contact_gate`` (its softplus parameters from w by
+    ``energies.gate_parameter``; its stop-gradient schedule by ``iteration``).
+
+    Args:
+        occupancy: (B, T_lat, S) π, S >= 2.
+        num_frames: N (a multiple of T_lat).
+        w_cnt, w_hold: the weights, > 0.
+        iteration: the student's training iteration, None when sampling.
+
+    Returns:
+        (B, N) gate, for ``energies.energy_terms(..., contact_frame_gate=...)``.
+    """
+    frames = frames_from_latent(level_occupancy(occupancy), num_frames)        # (B, N, 3)
+    return ctmc_contact_gate(frames, gate_parameter(w_cnt), gate_parameter(w_hold), iteration,
+                             contact_state=1, hold_state=2)
 
 
 def ground_truth_phase_file(raw_root: str | Path, clip: MotionClip) -> Path:

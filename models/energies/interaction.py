@@ -140,7 +140,8 @@ def spacing_distances(positions: torch.Tensor, margin: torch.Tensor,
 
 
 def contact_energy(distances: torch.Tensor, active: torch.Tensor, s_3d: torch.Tensor,
-                   cfg: EnergyConfig = DEFAULT_CONFIG) -> torch.Tensor:
+                   cfg: EnergyConfig = DEFAULT_CONFIG,
+                   frame_gate: torch.Tensor | None = None) -> torch.Tensor:
     """E_cnt of Eq. (S27): ψ_δ(d/s_3D − m_cnt) averaged over active (n, pair).
 
     Args:
@@ -148,12 +149,19 @@ def contact_energy(distances: torch.Tensor, active: torch.Tensor, s_3d: torch.Te
         active: (B, P, N) bool, contact pairs and frames.
         s_3d: (B,) metres.
         cfg: supplies m_cnt and δ.
+        frame_gate: optional (B, N) per-frame S45 multiplier g_n (:func:`ctmc_contact_gate` of
+            the occupancy at each frame). Each element's penalty is scaled by its frame's g_n
+            while Z stays the count of active elements, so a gate constant over the clip gives
+            exactly g · E_cnt, the printed (S45).
 
     Returns:
         (B,) energy.
     """
     residual = distances / s_3d.view(-1, 1, 1) - cfg.m_cnt
-    return active_mean(huber(residual, cfg.delta), active)
+    penalty = huber(residual, cfg.delta)
+    if frame_gate is not None:
+        penalty = penalty * frame_gate[:, None, :].to(penalty.dtype)  # (B, 1, N): every pair alike
+    return active_mean(penalty, active)
 
 
 def spacing_energy(distances: torch.Tensor, active: torch.Tensor, s_3d: torch.Tensor,
@@ -186,14 +194,16 @@ def ctmc_contact_gate(occupancy: torch.Tensor, w_cnt: torch.Tensor | float,
     (sampling, nothing is learned) stops it too.
 
     Args:
-        occupancy: (B, S) CTMC state occupancy π_t (rows on the simplex).
+        occupancy: (..., S) CTMC state occupancy π_t (rows on the simplex): (B, S) per clip,
+            or (B, N, S) per frame for the per-frame gate of :func:`contact_energy`.
         w_cnt, w_hold: unconstrained parameters of w_cnt, w_hold (scalars or 0-d tensors).
         iteration: the student's training iteration, or None.
         cfg: supplies the stop-gradient schedule.
-        contact_state, hold_state: indices of the states (default: :data:`CTMC_STATES`).
+        contact_state, hold_state: indices of the states along the last axis (default:
+            :data:`CTMC_STATES`).
 
     Returns:
-        (B,) gate.
+        (...,) gate: (B,) or (B, N).
     """
     pi_gradient = iteration is not None and iteration >= cfg.pi_detach_iterations
     pi = occupancy if pi_gradient else occupancy.detach()
@@ -201,7 +211,7 @@ def ctmc_contact_gate(occupancy: torch.Tensor, w_cnt: torch.Tensor | float,
     def positive(w: torch.Tensor | float) -> torch.Tensor:
         return F.softplus(torch.as_tensor(w, dtype=pi.dtype, device=pi.device))
 
-    return positive(w_cnt) * pi[:, contact_state] + positive(w_hold) * pi[:, hold_state]
+    return positive(w_cnt) * pi[..., contact_state] + positive(w_hold) * pi[..., hold_state]
 
 
 def gate_parameter(weight: float) -> float:

@@ -105,7 +105,8 @@ def _trajectory_terms(pos: torch.Tensor, t: GuidanceTargets, cfg: EnergyConfig) 
 
 
 def _interaction_terms(pos: torch.Tensor, poses: torch.Tensor | None, t: GuidanceTargets,
-                       s_3d: torch.Tensor, cfg: EnergyConfig) -> dict:
+                       s_3d: torch.Tensor, cfg: EnergyConfig,
+                       contact_frame_gate: torch.Tensor | None = None) -> dict:
     spacing = spacing_distances(pos, cfg.m_sp * s_3d, t.human_mask)  # (B, H·22, N)
     terms = {"sp": spacing_energy(spacing, t.spacing_active, s_3d, cfg)}  # (S28)
     if t.grids is None or poses is None:
@@ -113,12 +114,14 @@ def _interaction_terms(pos: torch.Tensor, poses: torch.Tensor | None, t: Guidanc
         return terms
     active = (t.contact_window.flatten(1, 2) & t.hand_object_contact[:, None, None]
               & t.human_mask.repeat_interleave(len(WRISTS), 1)[..., None])  # (B, H·2, N)
-    terms["cnt"] = contact_energy(hand_object_gaps(pos, poses, t), active, s_3d, cfg)  # (S27)
+    terms["cnt"] = contact_energy(hand_object_gaps(pos, poses, t), active, s_3d, cfg,  # (S27)
+                                  contact_frame_gate)  # per-frame (S45) when given
     return terms
 
 
 def energy_terms(motion: Mapping[str, torch.Tensor], targets: GuidanceTargets,
-                 cfg: EnergyConfig = DEFAULT_CONFIG) -> dict[str, torch.Tensor]:
+                 cfg: EnergyConfig = DEFAULT_CONFIG,
+                 contact_frame_gate: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Every energy of :data:`.weights.TERM_NAMES`, each (B,), differentiable in the motion.
 
     Args:
@@ -126,6 +129,9 @@ def energy_terms(motion: Mapping[str, torch.Tensor], targets: GuidanceTargets,
             ``object_anchors`` may be absent (their terms then leave them out).
         targets: from :func:`.targets.build_guidance_targets` (on the motion's device).
         cfg: the energies' constants.
+        contact_frame_gate: optional (B, N) per-frame CTMC gate of E_cnt (S45; see
+            :func:`.interaction.contact_energy`); then pass no ``contact_gate`` to
+            ``total_energy``.
 
     Returns:
         name -> (B,) energy, in :data:`TERM_NAMES` order; terms without elements (e.g. E_cnt
@@ -137,7 +143,7 @@ def energy_terms(motion: Mapping[str, torch.Tensor], targets: GuidanceTargets,
     s_3d = guard_scale(targets.s_3d, MIN_S_3D)
     has_objects = targets.grids is not None and poses is not None
     terms = {**_keyframe_terms(pos, targets, cfg), **_trajectory_terms(pos, targets, cfg),
-             **_interaction_terms(pos, poses, targets, s_3d, cfg)}
+             **_interaction_terms(pos, poses, targets, s_3d, cfg, contact_frame_gate)}
     terms["pen"] = penetration_energy(  # (S30)
         pos, s_3d, poses if has_objects else None, targets.object_points if has_objects else None,
         targets.grids if has_objects else None, targets.object_mask, cfg, targets.human_mask)

@@ -191,3 +191,22 @@ def test_gradcheck_contact_and_spacing_through_pair_distances():
     values = energies(pos, anchors)
     assert (values > 0).all()  # both terms active, so the check sees non-zero gradients
     assert torch.autograd.gradcheck(energies, (pos, anchors))
+
+
+def test_contact_energy_per_frame_gate_hand_computed():
+    cfg = EnergyConfig()
+    s_3d = _t([1.0])
+    distances = _t([[[0.02, 0.11]]])  # (B=1, P=1, N=2): r = d − m_cnt = 0.01, 0.1
+    active = torch.ones(1, 1, 2, dtype=torch.bool)
+    # ψ = 0.01² / 0.04 = 0.0025 (inside δ) and 0.1 − 0.01 = 0.09; Z = 2 active elements
+    assert contact_energy(distances, active, s_3d, cfg).item() == pytest.approx(0.04625)
+    gate = _t([[2.0, 0.5]])  # g_n per frame (S45): (2 · 0.0025 + 0.5 · 0.09) / 2, Z unchanged
+    assert contact_energy(distances, active, s_3d, cfg, gate).item() == pytest.approx(0.025)
+    constant = _t([[0.3, 0.3]])  # a gate constant over the clip is the printed g · E_cnt
+    assert contact_energy(distances, active, s_3d, cfg, constant).item() == pytest.approx(0.3 * 0.04625)
+
+
+def test_contact_gate_takes_per_frame_occupancy():
+    pi = _t([[[0.2, 0.3, 0.5], [0.6, 0.4, 0.0]]])  # (B=1, N=2, S=3)
+    gate = ctmc_contact_gate(pi, gate_parameter(2.0), gate_parameter(4.0))
+    assert gate.shape == (1, 2) and torch.allclose(gate, _t([[2 * 0.3 + 4 * 0.5, 2 * 0.4]]))

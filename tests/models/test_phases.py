@@ -170,3 +170,18 @@ def test_ground_truth_phases_map_back_to_the_raw_window(tmp_path):
     assert ground_truth_clip_phases(tmp_path, window.replace(source_id="20231002/005")) is None
     with pytest.raises(InputFormatError, match="ingested from"):
         ground_truth_clip_phases(tmp_path, window.replace(start_frame=40))
+
+
+def test_frame_contact_gate_hand_computed_for_each_state_set():
+    from sketch2colab.models.phases import frame_contact_gate
+
+    # S = 3, two latent steps over four frames: g = w_cnt π(contact) + w_hold π(hold)
+    pi = torch.tensor([[[0.2, 0.3, 0.5], [0.6, 0.4, 0.0]]], dtype=torch.float64)
+    gate = frame_contact_gate(pi, 4, w_cnt=2.0, w_hold=4.0)
+    assert torch.allclose(gate, torch.tensor([[2.6, 2.6, 0.8, 0.8]], dtype=torch.float64))
+    # S = 2: the contact state merges hold (no hold group)
+    two = frame_contact_gate(torch.tensor([[[0.3, 0.7]]], dtype=torch.float64), 2, 2.0, 4.0)
+    assert torch.allclose(two, torch.tensor([[1.4, 1.4]], dtype=torch.float64))
+    # S = 4 (A, C, H, R): release counts with contact
+    four = frame_contact_gate(torch.tensor([[[0.1, 0.2, 0.3, 0.4]]], dtype=torch.float64), 1, 2.0, 4.0)
+    assert torch.allclose(four, torch.tensor([[2 * 0.6 + 4 * 0.3]], dtype=torch.float64))
