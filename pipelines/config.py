@@ -15,6 +15,7 @@ copy (:func:`resolve_config_path`) — ``s2c train vqvae --config tiny`` works f
 from __future__ import annotations
 
 import collections.abc
+import copy
 import dataclasses
 import sys
 import typing
@@ -164,22 +165,29 @@ def resolve_config_path(path: str | Path) -> Path:
     raise ConfigError(f"{path}: config file not found (bundled configs: {', '.join(bundled_configs())})")
 
 
+def _apply_overrides(tree: dict, overrides: Sequence[str], where: str = "") -> dict[str, str]:
+    """Set each ``key=value`` of ``overrides`` in ``tree`` (keys relative to the section
+    ``where``); returns the raw text by full dotted key (see :func:`_build`)."""
+    typed: dict[str, str] = {}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        key, text = item.split("=", 1)
+        _set_nested(tree, key.strip(), _parse_value(text.strip()))
+        typed[f"{where}.{key.strip()}" if where else key.strip()] = _unquoted(text.strip())
+    return typed
+
+
 def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] = ()) -> T:
     """Build the frozen dataclass ``cls`` from a TOML file and ``key=value`` overrides."""
     tree: dict = {}
-    typed: dict[str, str] = {}
     if path is not None:
         path = resolve_config_path(path)
         try:
             tree = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"{path}: invalid TOML ({err})") from None
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value")
-        key, text = item.split("=", 1)
-        _set_nested(tree, key.strip(), _parse_value(text.strip()))
-        typed[key.strip()] = _unquoted(text.strip())
+    typed = _apply_overrides(tree, overrides)
     return _build(cls, tree, "", typed)
 
 
@@ -194,6 +202,11 @@ def config_to_dict(cfg: Any) -> dict:
     return {k: plain(v) for k, v in dataclasses.asdict(cfg).items()}
 
 
-def config_from_dict(cls: type[T], values: dict, where: str = "") -> T:
-    """Inverse of :func:`config_to_dict`: rebuild a (nested) config dataclass, validated."""
-    return _build(cls, values, where, {})
+def config_from_dict(cls: type[T], values: dict, where: str = "", overrides: Sequence[str] = ()) -> T:
+    """Inverse of :func:`config_to_dict`: rebuild a (nested) config dataclass, validated.
+
+    ``overrides`` are ``key=value`` texts as ``--set`` takes them, keys relative to this
+    section (``guidance.eta_raw=0`` for a ``sampling`` table), applied to a copy of ``values``.
+    """
+    tree = copy.deepcopy(values)
+    return _build(cls, tree, where, _apply_overrides(tree, overrides, where))
