@@ -69,8 +69,16 @@ class GuidanceConfig:
             (η_raw = 0 is the "w/o energy" row, η_lat = 0 "w/o COLLAGE grounding").
         max_raw_norm: per-clip clip of ‖u_raw‖₂ (S36: 5).
         ctmc_stride: s, CTMC update every s solver steps (S4.4: 3).
-        jacobian: "surrogate" (B_ρ) or "exact" (autograd VJP through D).
+        jacobian: "surrogate" (B_ρ, the student's ``surrogate_checkpoint`` run) or "exact"
+            (autograd VJP through D).
+        ctmc: use the student's CTMC run (``ctmc_checkpoint``) when it names one; False is the
+            "No CTMC" row of Table S7 (π absent: sub-fields mixed uniformly, E_cnt ungated).
+            S itself is the CTMC run's (Table S7's S = 2 … 5 are CTMC runs and students of
+            that S), not a sampling switch.
         contact_gate: apply the S45 π-gate to E_cnt (False: the "w/o π-gate" row).
+        w_cnt, w_hold: the S45 weights w_cnt, w_hold > 0 (the paper learns them in the
+            student's phase 2; until a student checkpoint records learned values these are
+            used). With 1, 1 the gate is the CTMC's contact probability π(contact) + π(hold).
     """
 
     eta_raw: float = 0.5
@@ -78,12 +86,17 @@ class GuidanceConfig:
     max_raw_norm: float = 5.0
     ctmc_stride: int = 3
     jacobian: str = "surrogate"
+    ctmc: bool = True
     contact_gate: bool = True
+    w_cnt: float = 1.0
+    w_hold: float = 1.0
 
     def __post_init__(self) -> None:
         if self.eta_raw < 0 or self.eta_lat < 0 or self.max_raw_norm <= 0:
             raise ConfigError(f"guidance needs eta_raw, eta_lat >= 0 and max_raw_norm > 0, got "
                               f"{self.eta_raw}, {self.eta_lat}, {self.max_raw_norm}")
+        if not (self.w_cnt > 0 and self.w_hold > 0):
+            raise ConfigError(f"guidance.w_cnt and guidance.w_hold must be > 0, got {self.w_cnt}, {self.w_hold}")
         if self.ctmc_stride < 1:
             raise ConfigError(f"guidance.ctmc_stride must be >= 1, got {self.ctmc_stride}")
         if self.jacobian not in ("surrogate", "exact"):
@@ -92,7 +105,12 @@ class GuidanceConfig:
 
 @dataclass
 class SamplerParts:
-    """The callables Algorithm S1 combines (None disables a part: no CTMC, no energies ...)."""
+    """The callables Algorithm S1 combines (None disables a part: no CTMC, no energies ...).
+
+    ``jacobian_transpose`` None means the exact VJP through the decoder's graph. A B_ρ that
+    never differentiates the decode sets ``decode_without_graph``: D(z) is then evaluated
+    without autograd and ∇_M E taken at detached copies (what makes the surrogate cheap).
+    """
 
     velocity: Velocity
     decode: Decode
@@ -103,6 +121,7 @@ class SamplerParts:
     ctmc_step: CTMCStep | None = None
     num_states: int = 1
     distances: Distances | None = None
+    decode_without_graph: bool = False
 
 
 @dataclass
@@ -122,6 +141,14 @@ def exact_jacobian_transpose(z: torch.Tensor, motion: dict, grads: dict) -> torc
     return torch.zeros_like(z) if out is None else out
 
 
+def _detached_decode(parts: SamplerParts, z: torch.Tensor, leaves: bool) -> dict:
+    """D(z) without the decoder's graph; the motion tensors as leaves that take ∇_M E when ``leaves``."""
+    with torch.no_grad():
+        motion = parts.decode(z.detach(), parts.entity_mask)
+    return {k: v.detach().requires_grad_(leaves and k in MOTION_KEYS and v.is_floating_point())
+            for k, v in motion.items()}
+
+
 class GuidedHeunSampler:
     """Algorithm S1 (see the module docstring)."""
 
@@ -137,22 +164,11 @@ class GuidedHeunSampler:
         need_lat = p.latent_energy is not None and c.eta_lat > 0
         if not (need_raw or need_lat or trace is not None):
             return total
-        with torch.enable_grad():
-            zg = z.detach().requires_grad_(True)
-            if p.raw_energy is not None:
-                motion = p.decode(zg, p.entity_mask)
-                raw = p.raw_energy(motion, t, pi if c.contact_gate else None)  # (B,)
-                if trace is not None:
-                    trace.raw_energy.append(raw.detach())
-                if need_raw:
-                    keys = [k for k in MOTION_KEYS if k in motion and motion[k].requires_grad]
-                    grads = torch.autograd.grad(raw.sum(), [motion[k] for k in keys], retain_graph=True,
-                                                allow_unused=True)
-                    grads = {k: torch.zeros_like(motion[k]) if g is None else g for k, g in zip(keys, grads)}
-                    jt = p.jacobian_transpose or exact_jacobian_transpose
-                    u_raw = clip_per_clip_norm(-jt(zg, motion, grads), c.max_raw_norm)  # Eq. (S36)
-                    total = total + c.eta_raw * u_raw.detach()
-            if p.latent_energy is not None:
+        if p.raw_energy is not None and (need_raw or trace is not None):
+            total = total + self._raw_field(z, t, pi, need_raw, trace)
+        if p.latent_energy is not None and (need_lat or trace is not None):
+            with torch.enable_grad():
+                zg = z.detach().requires_grad_(need_lat)
                 lat = p.latent_energy(zg)
                 if trace is not None:
                     trace.latent_energy.append(lat.detach())
@@ -161,6 +177,27 @@ class GuidedHeunSampler:
                     total = total + c.eta_lat * u_lat.detach()
         return total * p.entity_mask[:, None, :, None].to(z.dtype)
 
+    def _raw_field(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, need: bool,
+                   trace: SamplerTrace | None) -> torch.Tensor:
+        """η_raw u_raw (S36) at z (zeros when only the trace needs the energy)."""
+        p, c = self.parts, self.config
+        graph = need and not p.decode_without_graph  # exact VJP: keep D's graph from z
+        with torch.enable_grad():
+            zg = z.detach().requires_grad_(graph)
+            motion = p.decode(zg, p.entity_mask) if graph else _detached_decode(p, zg, need)
+            raw = p.raw_energy(motion, t, pi if c.contact_gate else None)  # (B,)
+            if trace is not None:
+                trace.raw_energy.append(raw.detach())
+            if not need:
+                return torch.zeros_like(z)
+            keys = [k for k in MOTION_KEYS if k in motion and motion[k].requires_grad]
+            grads = torch.autograd.grad(raw.sum(), [motion[k] for k in keys], retain_graph=graph,
+                                        allow_unused=True)
+            grads = {k: torch.zeros_like(motion[k]) if g is None else g for k, g in zip(keys, grads)}
+            jt = p.jacobian_transpose or exact_jacobian_transpose
+            u_raw = clip_per_clip_norm(-jt(zg, motion, grads), c.max_raw_norm)  # Eq. (S36)
+        return c.eta_raw * u_raw.detach()
+
     def drift(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, distances: torch.Tensor | None,
               trace: SamplerTrace | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(drift, v_mix): drift = v_mix − (η_raw u_raw + η_lat u_lat) (module docstring)."""
@@ -168,8 +205,15 @@ class GuidedHeunSampler:
         return v - self.guidance(z, t, pi, trace), v
 
     @torch.no_grad()
-    def sample(self, z: torch.Tensor, steps: int) -> tuple[torch.Tensor, torch.Tensor | None, SamplerTrace]:
+    def sample(self, z: torch.Tensor, steps: int,
+               trace_energies: bool = False) -> tuple[torch.Tensor, torch.Tensor | None, SamplerTrace]:
         """Integrate from z = z^(Q) ~ N(0, I) at t = 1 to t = 0 in ``steps`` Heun steps.
+
+        Args:
+            z: (B, T, V, d) z^(Q).
+            steps: Q.
+            trace_energies: also record Σ λ_r E_r and E_lat at each step's state (costs an
+                energy evaluation per step even where a term's η is 0); π is always recorded.
 
         Returns:
             z^(0) (B, T, V, d), the final occupancy π^(0) (B, T, S) or None, and the trace.
@@ -189,7 +233,7 @@ class GuidedHeunSampler:
                 with torch.enable_grad():
                     motion = p.decode(z, p.entity_mask)
                 pi_next = p.ctmc_step(pi, z, {k: v.detach() for k, v in motion.items()}, t_q, delta)  # Eq. (S43)
-            d1, v1 = self.drift(z, t_q, pi, distances, trace)
+            d1, v1 = self.drift(z, t_q, pi, distances, trace if trace_energies else None)
             if p.distances is not None:
                 distances = p.distances(z, v1, t_q)
             z_pred = z - delta * d1  # line 14

@@ -57,15 +57,28 @@ class StudentObjectiveConfig:
 
 @dataclass(frozen=True)
 class SamplingDefaults:
-    """How ``s2c sample`` integrates this student unless told otherwise (Supp. S4.4)."""
+    """How ``s2c sample`` integrates this student unless told otherwise (Supp. S4.4).
+
+    Attributes:
+        steps: Q for CORE4D-format clips and any dataset other than InterHuman (S4.4: 30).
+        steps_interhuman: Q for InterHuman-format clips (S4.4: 60).
+        guidance_weight: CFG ω (1.6).
+        guidance: Algorithm S1's guidance and scheduling switches.
+    """
 
     steps: int = 30
+    steps_interhuman: int = 60
     guidance_weight: float = 1.6
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
 
     def __post_init__(self) -> None:
-        if self.steps < 1:
-            raise ConfigError(f"student.sampling.steps must be >= 1, got {self.steps}")
+        if self.steps < 1 or self.steps_interhuman < 1:
+            raise ConfigError(f"student.sampling.steps and steps_interhuman must be >= 1, got {self.steps}, "
+                              f"{self.steps_interhuman}")
+
+    def steps_for(self, dataset: str) -> int:
+        """Q for clips of ``dataset`` (``MotionClip.dataset``: "core4d", "interhuman", ...)."""
+        return self.steps_interhuman if dataset == "interhuman" else self.steps
 
 
 @dataclass(frozen=True)

@@ -127,3 +127,45 @@ def test_the_literal_reading_of_line_14_would_climb_the_energy():
     literal, ours, plain = z - 0.1 * (v + eta_u), z - 0.1 * (v - eta_u), z - 0.1 * v
     energy = lambda x: raw_energy(decode(x, None), None, None)  # noqa: E731
     assert bool((energy(literal) > energy(plain)).all()) and bool((energy(ours) < energy(plain)).all())
+
+
+def test_u_raw_clip_hand_case():
+    """S36: a clip whose ‖B ∇_M E‖ = 10 > 5 is rescaled to norm 5 along its direction; one of norm 1
+    is unchanged."""
+    field = torch.zeros(B, T, V, D)
+    field[0, 0, 0, :2] = torch.tensor([6.0, 8.0])  # ‖·‖ = 10 -> (3, 4)
+    field[1, 0, 0, :2] = torch.tensor([0.6, 0.8])  # ‖·‖ = 1 -> unchanged
+    sampler = GuidedHeunSampler(parts(raw_energy=raw_energy, jacobian_transpose=lambda z, m, g: -field,
+                                      decode_without_graph=True), GuidanceConfig(eta_raw=1.0, eta_lat=0.0))
+    u = sampler.guidance(torch.zeros(B, T, V, D), torch.ones(B), None)  # η_raw u_raw = −(−field), clipped
+    expected = torch.zeros(B, T, V, D)
+    expected[0, 0, 0, :2] = torch.tensor([3.0, 4.0])
+    expected[1, 0, 0, :2] = torch.tensor([0.6, 0.8])
+    assert torch.allclose(u, expected)
+
+
+def test_the_surrogate_route_decodes_without_a_graph_and_gets_the_motion_gradient():
+    seen = {}
+
+    def surrogate(z, motion, grads):
+        seen["leaf"] = motion["positions"].is_leaf and motion["positions"].grad_fn is None
+        seen["grad"] = grads["positions"].clone()
+        return torch.zeros_like(z)
+
+    z = torch.randn(B, T, V, D)
+    sampler = GuidedHeunSampler(parts(raw_energy=raw_energy, jacobian_transpose=surrogate, decode_without_graph=True),
+                                GuidanceConfig(eta_raw=1.0, eta_lat=0.0))
+    sampler.guidance(z, torch.ones(B), None)
+    assert seen["leaf"]  # no decoder graph was built
+    torch.testing.assert_close(seen["grad"], 2 * (decode(z, None)["positions"] - TARGET))  # ∇_M E exactly
+
+
+def test_energies_are_traced_only_when_asked():
+    calls = []
+    counted = lambda motion, t, pi: calls.append(1) or raw_energy(motion, t, pi)  # noqa: E731
+    sampler = GuidedHeunSampler(parts(raw_energy=counted, latent_energy=latent_energy),
+                                GuidanceConfig(eta_raw=0.0, eta_lat=0.0))
+    _, _, trace = sampler.sample(torch.zeros(B, T, V, D), 4)
+    assert trace.raw_energy == [] and trace.latent_energy == [] and calls == []  # η = 0: never evaluated
+    _, _, trace = sampler.sample(torch.zeros(B, T, V, D), 4, trace_energies=True)
+    assert len(trace.raw_energy) == len(trace.latent_energy) == 4 and trace.raw_energy[0].shape == (B,)

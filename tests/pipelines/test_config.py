@@ -6,7 +6,7 @@ from typing import Mapping
 import pytest
 
 from sketch2colab.datasets.errors import ConfigError
-from sketch2colab.pipelines.config import config_to_dict, load_config
+from sketch2colab.pipelines.config import config_from_dict, config_to_dict, load_config
 
 
 @dataclass(frozen=True)
@@ -97,3 +97,17 @@ def test_typed_values_are_coerced_and_strings_keep_the_typed_text(tmp_path):
     path.write_text("name = 5\n")  # in a file the TOML type is the value's type
     with pytest.raises(ConfigError, match=r"^name: expected a string, got 5$"):
         load_config(Typed, path)
+
+
+def test_config_from_dict_applies_overrides_to_a_copy():
+    from sketch2colab.pipelines.training.stage_student import SamplingDefaults
+
+    stored = config_to_dict(SamplingDefaults())
+    cfg = config_from_dict(SamplingDefaults, stored, "sampling", ["guidance.eta_raw=0", "guidance.jacobian=exact",
+                                                                  "steps_interhuman=45"])
+    assert cfg.guidance.eta_raw == 0.0 and cfg.guidance.jacobian == "exact" and cfg.steps_for("interhuman") == 45
+    assert cfg.steps_for("core4d") == 30 and stored["guidance"]["eta_raw"] == 0.5  # the stored dict is untouched
+    with pytest.raises(ConfigError, match=r"sampling.guidance: unknown key\(s\) \['warp'\]"):
+        config_from_dict(SamplingDefaults, stored, "sampling", ["guidance.warp=1"])
+    with pytest.raises(ConfigError, match="w_cnt"):
+        config_from_dict(SamplingDefaults, stored, "sampling", ["guidance.w_cnt=0"])
