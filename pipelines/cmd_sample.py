@@ -20,7 +20,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--sampler", default=None,
                    help="teacher: ddpm (default) | ddim; student: heun (guided, Algorithm S1)")
     p.add_argument("--steps", type=int, default=None,
-                   help="solver steps (default: ddpm 1000, ddim 50, heun the student's sampling.steps)")
+                   help="solver steps (default: ddpm 1000, ddim 50, heun the student's sampling.steps on "
+                        "CORE4D-format clips and sampling.steps_interhuman on InterHuman ones)")
     p.add_argument("--guidance-weight", type=float, default=1.6, help="classifier-free guidance ω (default 1.6)")
     p.add_argument("--samples-per-clip", type=int, default=1, help="samples per storyboard (default 1)")
     p.add_argument("--seed", type=int, default=0, help="global seed; sample seeds derive from it and the clip id")
@@ -28,6 +29,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--motion", default=None, metavar="MOTION_DIR",
                    help="the motion folder the storyboards were made from (default: the run's data.motion_dir)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="change a student's sampling setting (keys of its [student.sampling] table), e.g. "
+                        "--set guidance.eta_raw=0 (no energy), guidance.eta_lat=0 (no latent grounding), "
+                        "guidance.ctmc=false (no CTMC), guidance.contact_gate=false (no π-gate), "
+                        "guidance.jacobian=exact (exact VJP instead of B_ρ); repeatable")
     p.set_defaults(func=run)
 
 
@@ -38,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = SampleConfig(split=args.split, clips=tuple(args.clips), sampler=args.sampler, steps=args.steps,
                           guidance_weight=args.guidance_weight, samples_per_clip=args.samples_per_clip,
-                          seed=args.seed, batch_size=args.batch_size)
+                          seed=args.seed, batch_size=args.batch_size, overrides=tuple(args.overrides))
     device = resolve_device(args.device)
     result = sample(args.checkpoint, args.storyboard, args.out, config, str(device), args.motion)
     rows = ", ".join(f"{k} {v}" for k, v in sorted(result.rows_per_split.items()))

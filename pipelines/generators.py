@@ -26,7 +26,8 @@ from sketch2colab.models.diffusion import VPConfig
 from sketch2colab.models.flow import clean_estimate
 from sketch2colab.models.sampler import GuidedHeunSampler, SamplerParts
 from sketch2colab.models.teacher import per_clip_normal
-from sketch2colab.pipelines.config import config_from_dict
+from sketch2colab.pipelines.config import config_from_dict, config_to_dict
+from sketch2colab.pipelines.student_guidance import GuidanceRuns, guided_parts, storyboard_targets
 from sketch2colab.pipelines.training.data import DataConfig
 from sketch2colab.pipelines.training.generation_data import FrozenInputs, fingerprint
 from sketch2colab.pipelines.training.harness import latest_checkpoint
@@ -38,7 +39,8 @@ GROUND_TRUTH_KEYS = ("features", "positions", "object_poses", "object_anchors", 
 @dataclass
 class SampleRequest:
     """One batch to sample: the collated storyboard batch (ground truth stripped by the generator),
-    the storyboards themselves, the object table, one seeded generator per clip, and the solver."""
+    the storyboards themselves, the object table, one seeded generator per clip, the solver, and
+    each clip's object names in slot order (``MotionClip.object_names``; the guidance energies')."""
 
     batch: dict
     storyboards: Sequence[Storyboard]
@@ -47,6 +49,7 @@ class SampleRequest:
     sampler: str
     steps: int
     guidance_weight: float
+    object_names: Sequence[Sequence[str]] = ()
 
 
 def _checkpoint_folder(path: Path) -> Path:
@@ -73,7 +76,10 @@ class RunGenerator:
     kind = ""
     samplers: tuple[str, ...] = ()
 
-    def __init__(self, folder: Path, info: dict, device: torch.device) -> None:
+    def __init__(self, folder: Path, info: dict, device: torch.device, overrides: Sequence[str] = ()) -> None:
+        if overrides and self.kind != "student":
+            raise InputFormatError(f"--set {overrides[0]}: only a student's sampling settings take --set "
+                                   f"(this is a {self.kind} run)")
         self.folder, self.info, self.device = folder, info, device
         self.frozen = FrozenInputs.load(info["vqvae_checkpoint"], info["align_checkpoint"], self.kind).to(device)
         for key, value in self.frozen.describe().items():
@@ -92,6 +98,14 @@ class RunGenerator:
         model.load_state_dict(state)
         self.fingerprint = fingerprint(state)
         return model.to(self.device).eval()
+
+    def default_step_count(self, sampler: str, dataset: str) -> int:
+        """Solver steps when ``--steps`` is not given, for clips of ``dataset``."""
+        return self.default_steps[sampler]
+
+    def describe_sampling(self) -> dict:
+        """Sampling settings beyond ``s2c sample``'s own, for the generated folder's info.json."""
+        return {}
 
     @property
     def latent_shape(self) -> tuple[int, int, int]:
@@ -115,10 +129,10 @@ class TeacherGenerator(RunGenerator):
     kind = "teacher"
     samplers = ("ddpm", "ddim")
 
-    def __init__(self, folder: Path, info: dict, device: torch.device) -> None:
+    def __init__(self, folder: Path, info: dict, device: torch.device, overrides: Sequence[str] = ()) -> None:
         from sketch2colab.pipelines.training.stage_teacher import TeacherStageConfig, build_teacher
 
-        super().__init__(folder, info, device)
+        super().__init__(folder, info, device, overrides)
         cfg = TeacherStageConfig(model=self.model_config,
                                  diffusion=config_from_dict(VPConfig, info["diffusion"], "diffusion"))
         self.model = self._load_weights(build_teacher(cfg, self.frozen))
@@ -134,18 +148,32 @@ class TeacherGenerator(RunGenerator):
 
 
 class StudentGenerator(RunGenerator):
-    """A trained rectified-flow student, integrated by the guided Heun sampler (Algorithm S1)."""
+    """A trained rectified-flow student, integrated by the guided Heun sampler (Algorithm S1).
+
+    Its sampling settings are the checkpoint's ``sampling`` table with ``s2c sample --set``
+    overrides (keys relative to it: ``guidance.eta_raw=0`` …); the CTMC and surrogate runs are
+    the ones the student names (:mod:`.student_guidance`).
+    """
 
     kind = "student"
     samplers = ("heun",)
 
-    def __init__(self, folder: Path, info: dict, device: torch.device) -> None:
+    def __init__(self, folder: Path, info: dict, device: torch.device, overrides: Sequence[str] = ()) -> None:
         from sketch2colab.pipelines.training.stage_student import SamplingDefaults, StudentStageConfig, build_student
 
-        super().__init__(folder, info, device)
-        self.sampling = config_from_dict(SamplingDefaults, info["sampling"], "sampling")
+        super().__init__(folder, info, device, overrides)
+        self.sampling = config_from_dict(SamplingDefaults, info["sampling"], "sampling", overrides)
         self.model = self._load_weights(build_student(StudentStageConfig(model=self.model_config), self.frozen))
+        self.runs = GuidanceRuns.load(folder, info, self.frozen.decoder, self.sampling.guidance,
+                                      self.model.num_phases, device)
         self.default_steps = {"heun": self.sampling.steps}
+
+    def default_step_count(self, sampler: str, dataset: str) -> int:
+        """Q = 30 on CORE4D-format clips, 60 on InterHuman (S4.4; ``sampling.steps`` / ``steps_interhuman``)."""
+        return self.sampling.steps_for(dataset)
+
+    def describe_sampling(self) -> dict:
+        return {"guidance": {**config_to_dict(self.sampling.guidance), **self.runs.describe(self.sampling.guidance)}}
 
     def _parts(self, request: SampleRequest, batch: dict, cond, mask: torch.Tensor) -> SamplerParts:
         student, weight = self.model, request.guidance_weight
@@ -154,9 +182,10 @@ class StudentGenerator(RunGenerator):
         with torch.no_grad():
             s2d = aligner.encode_2d(batch)
         present = condition_masks(batch)
+        mixes = student.num_phases > 1  # a one-field student has nothing for π to mix (S44)
 
         def velocity(z, t, pi, distances):
-            return student.guided_velocity(z, t, cond, mask, pi, distances, weight)
+            return student.guided_velocity(z, t, cond, mask, pi if mixes else None, distances, weight)
 
         def lat_energy(z):  # Eq. (S35) on the 2D storyboard embeddings
             return latent_energy(aligner.project_latent(z, mask), s2d, present)
@@ -164,13 +193,23 @@ class StudentGenerator(RunGenerator):
         def distances(z, v, t):  # D_q of S12 from the clean estimate ẑ_0 = z − t v
             return distances_from_estimate(decode, clean_estimate(z, t, v), mask)
 
-        return SamplerParts(velocity=velocity, decode=decode, entity_mask=mask, latent_energy=lat_energy,
-                            distances=distances)
+        c = self.frozen.decoder.config
+        names = request.object_names or [() for _ in request.storyboards]
+        targets = storyboard_targets(request.storyboards, request.objects, names, None if self.oracle else s2d,
+                                     batch["tr_mask"], c.max_humans, c.max_objects, self.device)
+        parts = SamplerParts(velocity=velocity, decode=decode, entity_mask=mask, latent_energy=lat_energy,
+                             distances=distances)
+        return guided_parts(parts, self.runs, targets, self.sampling.guidance)
+
+    def build_sampler(self, request: SampleRequest) -> GuidedHeunSampler:
+        """Algorithm S1 for one batch: its parts bound to the batch's storyboards and runs."""
+        batch, cond, mask = self._prepare(request)
+        return GuidedHeunSampler(self._parts(request, batch, cond, mask), self.sampling.guidance)
 
     @torch.no_grad()
     def sample(self, request: SampleRequest) -> tuple[dict[str, torch.Tensor], np.ndarray]:
-        batch, cond, mask = self._prepare(request)
-        sampler = GuidedHeunSampler(self._parts(request, batch, cond, mask), self.sampling.guidance)
+        sampler = self.build_sampler(request)
+        mask = sampler.parts.entity_mask
         keep = mask[:, None, :, None].float()
         z, pi, _ = sampler.sample(per_clip_normal(self.latent_shape, request.generators, self.device) * keep,
                                   request.steps)
@@ -182,11 +221,14 @@ class StudentGenerator(RunGenerator):
 GENERATORS = {"teacher": TeacherGenerator, "student": StudentGenerator}
 
 
-def load_generator(run_dir: str | Path, device: torch.device | str = "cpu") -> RunGenerator:
-    """The generator trained in ``run_dir`` (a run folder or one checkpoint folder)."""
+def load_generator(run_dir: str | Path, device: torch.device | str = "cpu", overrides: Sequence[str] = ()) -> RunGenerator:
+    """The generator trained in ``run_dir`` (a run folder or one checkpoint folder).
+
+    ``overrides``: ``key=value`` changes to a student's sampling settings (``s2c sample --set``).
+    """
     folder = _checkpoint_folder(Path(run_dir))
     info = json.loads((folder / "config.json").read_text())
     stage = info.get("stage")
     if stage not in GENERATORS:
         raise InputFormatError(f"{run_dir}: a {stage!r} run cannot sample motion; pass a teacher or student run")
-    return GENERATORS[stage](folder, info, torch.device(device))
+    return GENERATORS[stage](folder, info, torch.device(device), tuple(overrides))

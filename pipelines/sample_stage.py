@@ -47,7 +47,10 @@ from sketch2colab.storyboard.types import Storyboard
 class SampleConfig:
     """What ``s2c sample`` was asked for (stored in the output's ``info.json``).
 
-    ``sampler`` / ``steps`` None mean the generator's defaults (teacher: DDPM, 1000 steps).
+    ``sampler`` / ``steps`` None mean the generator's defaults (teacher: DDPM, 1000 steps;
+    student: Heun with ``sampling.steps`` on CORE4D-format clips, ``sampling.steps_interhuman``
+    on InterHuman ones). ``overrides`` are ``--set key=value`` changes to a student's sampling
+    settings (e.g. ``guidance.eta_raw=0``, the "w/o energy" row).
     """
 
     split: str = "test"
@@ -58,6 +61,7 @@ class SampleConfig:
     samples_per_clip: int = 1
     seed: int = 0
     batch_size: int = 16
+    overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -97,12 +101,11 @@ def _check_inputs(storyboard_dir: Path, motion_dir: Path) -> dict[str, str]:
             "storyboard": fingerprint_files([storyboard_dir / INFO_PATH, *list_shards(storyboard_dir)])}
 
 
-def _folder_info(config: SampleConfig, generator, fps: float | None, inputs: dict[str, str],
+def _folder_info(config: SampleConfig, generator, fps: float | None, inputs: dict[str, str], steps: int,
                  rows: dict[str, int] | None = None) -> FolderInfo:
     sampler = config.sampler or generator.samplers[0]
-    steps = config.steps or generator.default_steps[sampler]
     settings = {"sample": {**asdict(config), "sampler": sampler, "steps": steps},
-                "checkpoint": str(generator.folder), "generator": generator.kind}
+                "checkpoint": str(generator.folder), "generator": generator.kind, **generator.describe_sampling()}
     return FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="sample", code_version=code_version(),
                       config=json.loads(json.dumps(settings)),  # as info.json stores it (tuples -> lists)
                       fps=fps, input_fingerprints={**inputs, "checkpoint": generator.fingerprint},
@@ -141,6 +144,16 @@ def _generated_clip(ref: MotionClip, motion: dict[str, torch.Tensor], b: int, cl
                        object_anchors=motion["object_anchors"][b, :o, :, :k].numpy())
 
 
+def sample_request(generator, jobs: Sequence[tuple[Storyboard, MotionClip, int]], seeds: Sequence[int], sampler: str,
+                   steps: int, guidance_weight: float = 1.6, objects: Mapping | None = None) -> SampleRequest:
+    """One batch of jobs (storyboard, reference clip, sample index) as the generator's request,
+    collated by the training loader's code; clip b's randomness from ``seeds[b]``."""
+    c = generator.frozen.decoder.config
+    batch = collate_batch(_items([(sb, ref) for sb, ref, _ in jobs], generator), c.max_humans, c.max_objects)
+    return SampleRequest(batch, [sb for sb, _, _ in jobs], objects or {}, [torch.Generator().manual_seed(s) for s in seeds],
+                         sampler, steps, guidance_weight, [ref.object_names for _, ref, _ in jobs])
+
+
 def sample_storyboards(generator, jobs: Sequence[tuple[Storyboard, MotionClip, int]], config: SampleConfig,
                        sampler: str, steps: int, progress: tqdm | None = None, objects: Mapping | None = None
                        ) -> tuple[list[MotionClip], list[GenerationRecord]]:
@@ -150,15 +163,11 @@ def sample_storyboards(generator, jobs: Sequence[tuple[Storyboard, MotionClip, i
     ``<storyboard clip id>#<index>``; it is seeded by that id (module docstring).
     """
     clips, records = [], []
-    c = generator.frozen.decoder.config
     for start in range(0, len(jobs), config.batch_size):
         chunk = jobs[start:start + config.batch_size]
-        batch = collate_batch(_items([(sb, ref) for sb, ref, _ in chunk], generator), c.max_humans, c.max_objects)
         seeds = [clip_seed(config.seed, generated_clip_id(sb.clip_id, r)) for sb, _, r in chunk]
         began = time.perf_counter()
-        request = SampleRequest(batch, [sb for sb, _, _ in chunk], objects or {},
-                                [torch.Generator().manual_seed(s) for s in seeds], sampler, steps,
-                                config.guidance_weight)
+        request = sample_request(generator, chunk, seeds, sampler, steps, config.guidance_weight, objects)
         motion, occupancy = generator.sample(request)
         per_clip = (time.perf_counter() - began) / len(chunk)
         for b, ((sb, ref, r), seed) in enumerate(zip(chunk, seeds)):
@@ -174,17 +183,19 @@ def run(checkpoint: str | Path, storyboard_dir: str | Path, out_dir: str | Path,
         device: str = "cpu", motion_dir: str | Path | None = None) -> SampleResult:
     """Sample motion for the storyboards of one split (see the module docstring)."""
     storyboard_dir, out_dir = Path(storyboard_dir), Path(out_dir)
-    generator = load_generator(checkpoint, device)
+    generator = load_generator(checkpoint, device, config.overrides)
     motion_dir = Path(motion_dir or generator.data.motion_dir)
     sampler = config.sampler or generator.samplers[0]
     if sampler not in generator.samplers:
         raise InputFormatError(f"--sampler {sampler}: a {generator.kind} samples with {generator.samplers}")
-    steps = config.steps or generator.default_steps[sampler]
+    inputs = _check_inputs(storyboard_dir, motion_dir)
+    refs = _reference_clips(motion_dir, config.split)
+    # a motion folder holds one source (`s2c ingest --source`): its first clip's dataset sets Q
+    dataset = next(iter(refs.values())).dataset if refs else ""
+    steps = config.steps or generator.default_step_count(sampler, dataset)
     if sampler == "ddpm" and steps != generator.default_steps["ddpm"]:
         raise InputFormatError(f"--sampler ddpm runs all {generator.default_steps['ddpm']} diffusion steps, "
                                f"got --steps {steps}; use --sampler ddim for fewer")
-    inputs = _check_inputs(storyboard_dir, motion_dir)
-    refs = _reference_clips(motion_dir, config.split)
     shards = list_shards(storyboard_dir, config.split)
     plan = []
     for shard in shards:
@@ -199,7 +210,7 @@ def run(checkpoint: str | Path, storyboard_dir: str | Path, out_dir: str | Path,
     if not plan:
         raise InputFormatError(f"{storyboard_dir}: no storyboards in the {config.split} split")
     fps = next(iter(refs.values())).fps
-    info = _folder_info(config, generator, fps, inputs)
+    info = _folder_info(config, generator, fps, inputs, steps)
     _check_resumable(out_dir, info)
     write_info(out_dir, info)
     if (motion_dir / OBJECTS_PATH).is_file():
@@ -219,5 +230,5 @@ def run(checkpoint: str | Path, storyboard_dir: str | Path, out_dir: str | Path,
     for rel, boards in plan:
         split = rel.parts[1]
         rows[split] = rows.get(split, 0) + len(boards) * config.samples_per_clip
-    write_info(out_dir, _folder_info(config, generator, fps, inputs, rows))
+    write_info(out_dir, _folder_info(config, generator, fps, inputs, steps, rows))
     return SampleResult(rows, len(todo), len(plan) - len(todo), float(np.mean(seconds)) if seconds else 0.0)
