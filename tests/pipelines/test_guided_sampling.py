@@ -237,3 +237,18 @@ def test_the_ctmc_updates_every_stride_steps_and_holds_pi_between(runs):
     for held in (1, 2, 4, 5, 7, 8):  # steps without an update keep the previous π
         assert torch.equal(occ[held], occ[held - 1])
     assert not torch.equal(occ[0], torch.full_like(occ[0], 1 / 3))  # the first update moved π off uniform
+
+
+def test_interhuman_clips_take_steps_interhuman_and_sample_without_objects(runs, interhuman_chain):
+    """Clips of the InterHuman format (no objects) are integrated with ``sampling.steps_interhuman``
+    steps when --steps is not given (S4.4: 60; set to 2 here to stay quick)."""
+    out = runs["root"] / "gen-interhuman"
+    clip = next(load_motion_folder(interhuman_chain["motion"], "train"))  # 4 sequences: no val split
+    assert clip.dataset == "interhuman"
+    argv = ["sample", "--checkpoint", str(runs["student"]), "--storyboard", str(interhuman_chain["storyboard"]),
+            "--motion", str(interhuman_chain["motion"]), "--out", str(out), "--split", "train",
+            "--clip", clip.clip_id, "--set", "steps_interhuman=2"]
+    assert main(argv) == 0
+    assert {r.steps for r in load_generation_records(out)} == {2} and _info(out)["sample"]["steps"] == 2
+    clips = list(load_motion_folder(out))
+    assert clips and all(c.num_objects == 0 and np.isfinite(c.positions).all() for c in clips)
