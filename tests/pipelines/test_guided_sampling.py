@@ -252,3 +252,19 @@ def test_interhuman_clips_take_steps_interhuman_and_sample_without_objects(runs,
     assert {r.steps for r in load_generation_records(out)} == {2} and _info(out)["sample"]["steps"] == 2
     clips = list(load_motion_folder(out))
     assert clips and all(c.num_objects == 0 and np.isfinite(c.positions).all() for c in clips)
+
+
+def test_the_ctmc_run_decides_s_and_must_match_the_students_sub_fields(runs):
+    from sketch2colab.datasets.errors import InputFormatError
+    from sketch2colab.models.sampler import GuidanceConfig
+    from sketch2colab.pipelines.student_guidance import GuidanceRuns
+
+    gen = load_generator(runs["student"], overrides=["guidance.jacobian=exact"])
+    assert gen.runs.num_states == 3 and gen.runs.surrogate is None
+    exact = GuidanceConfig(jacobian="exact")
+    one_field = GuidanceRuns.load(gen.folder, gen.info, gen.frozen.decoder, exact, 1)  # π then only gates E_cnt
+    assert one_field.num_states == 3
+    with pytest.raises(InputFormatError, match="2 phase sub-fields but its CTMC run .* S = 3"):
+        GuidanceRuns.load(gen.folder, gen.info, gen.frozen.decoder, exact, 2)
+    off = GuidanceRuns.load(gen.folder, gen.info, gen.frozen.decoder, dataclasses.replace(exact, ctmc=False), 3)
+    assert off.ctmc is None and off.describe(exact)["ctmc_checkpoint"] == ""
