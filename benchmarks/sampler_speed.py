@@ -126,16 +126,19 @@ def part_times(student, jobs: list, objects: dict, device: str, repeats: int = 3
     request = sample_request(student, jobs, range(len(jobs)), "heun", 30, 1.6, objects)
     parts = student.build_sampler(request).parts
     mask = parts.entity_mask
-    z = torch.randn(len(jobs), *student.latent_shape).to(mask.device) * mask[:, None, :, None]
+    z = torch.randn(len(jobs), *student.latent_shape, generator=torch.Generator().manual_seed(0)).to(mask.device)
+    z = z * mask[:, None, :, None]
     t = torch.full((len(jobs),), 0.5, device=mask.device)
     pi = torch.full((*z.shape[:2], student.runs.num_states), 1.0 / student.runs.num_states, device=mask.device)
     with torch.no_grad():
         motion = parts.decode(z, mask)
 
-    def energy_and_gradient() -> None:
-        leaves = {k: v.detach().requires_grad_(k in MOTION_KEYS) for k, v in motion.items()}
+    truth = {k: request.batch[k].float().to(mask.device) for k in MOTION_KEYS if k in request.batch}
+
+    def energy_and_gradient(of: dict) -> None:
+        leaves = {k: v.detach().requires_grad_(k in MOTION_KEYS) for k, v in of.items()}
         energy = parts.raw_energy(leaves, t, pi)
-        torch.autograd.grad(energy.sum(), [leaves[k] for k in MOTION_KEYS])
+        torch.autograd.grad(energy.sum(), [leaves[k] for k in MOTION_KEYS if k in leaves])
 
     def exact_vjp() -> None:
         zg = z.clone().requires_grad_(True)
@@ -145,7 +148,8 @@ def part_times(student, jobs: list, objects: dict, device: str, repeats: int = 3
     grads = {k: torch.ones_like(motion[k]) for k in MOTION_KEYS}
     calls = {"velocity, CFG (2 passes)": lambda: parts.velocity(z, t, pi, None),
              "decode D(z)": lambda: parts.decode(z, mask),
-             "raw energies + ∇_M (S22–S33)": energy_and_gradient,
+             "raw energies + ∇_M (S22–S33) at D(z)": lambda: energy_and_gradient(motion),
+             "raw energies + ∇_M on the clips' ground truth": lambda: energy_and_gradient(truth),
              "B_rho ∇_M E": lambda: parts.jacobian_transpose(z, motion, grads),
              "exact VJP (decode with graph + backward)": exact_vjp,
              "CTMC step (features + rates, S43)": lambda: parts.ctmc_step(pi, z, motion, t, 1 / 30)}
