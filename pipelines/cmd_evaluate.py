@@ -18,13 +18,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default="test", help="split to evaluate (default test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the R-Precision / Diversity draws")
     p.add_argument("--label", default="generated", help="row name of the generated folder in the report")
+    p.add_argument("--evaluator", default=None, metavar="RUN",
+                   help="`s2c train evaluator` run trained on --reference: adds FID, R-Precision, MM Dist, "
+                   "Diversity and MModality")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from sketch2colab.pipelines.evaluation.evaluate_stage import run as evaluate
+    from sketch2colab.pipelines.evaluation.evaluate_stage import load_evaluator, run as evaluate
 
-    evaluate(args.generated, args.reference, args.storyboard, args.out, args.split, seed=args.seed, label=args.label)
+    embedder = load_evaluator(args.evaluator, args.reference) if args.evaluator else None
+    evaluate(args.generated, args.reference, args.storyboard, args.out, args.split, embedder=embedder,
+             seed=args.seed, label=args.label)
     print((Path(args.out) / "report.md").read_text())
     print(f"wrote {args.out} (metrics.json, metrics.csv, report.md)")
     return 0

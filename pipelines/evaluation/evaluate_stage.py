@@ -92,19 +92,25 @@ def load_inputs(generated_dir: Path, reference_dir: Path, storyboard_dir: Path, 
     return EvaluationInputs(generated, ids, occupancies, refs, boards, objects, object_boxes(reference_dir))
 
 
-def _contacts(clip: MotionClip, boxes: dict) -> np.ndarray:
+def contact_frames(clip: MotionClip, boxes: dict) -> np.ndarray:
     """(N,) bool frames in contact (engagement level >= contact, pseudo-labels, S = 3)."""
     labels = torch.tensor(clip_pseudo_labels(clip, clip_boxes(clip, boxes), 3))
     return (contact_probability(labels) > 0.5).numpy()
 
 
+def contact_probability_frames(occupancy: np.ndarray, num_frames: int) -> torch.Tensor:
+    """A CTMC occupancy (T_lat, S >= 2) -> (N,) float64 contact probability π(contact) + π(hold) per frame."""
+    prob = contact_probability(torch.tensor(np.asarray(occupancy), dtype=torch.float64))  # (T_lat,)
+    return frames_from_latent(prob[:, None], num_frames)[:, 0]
+
+
 def contact_diagnostics(clip: MotionClip, reference: MotionClip, occupancy: np.ndarray, boxes: dict) -> dict:
     """Contact F1 (per clip) and, with a CTMC occupancy (T_lat, S >= 2), ECE and Brier (module docstring)."""
-    truth = torch.tensor(_contacts(reference, boxes))[None]
-    made = torch.tensor(_contacts(clip, boxes))[None]
+    truth = torch.tensor(contact_frames(reference, boxes))[None]
+    made = torch.tensor(contact_frames(clip, boxes))[None]
     out = {"contact_f1": float(M.contact_f1(made, truth)[0])}
     if occupancy.ndim == 2 and occupancy.shape[-1] >= 2:
-        prob = frames_from_latent(contact_probability(torch.tensor(occupancy, dtype=torch.float64)), clip.num_frames)
+        prob = contact_probability_frames(occupancy, clip.num_frames)
         out["ece"] = 100.0 * M.expected_calibration_error(prob[None], truth)
         out["brier"] = M.brier_score(prob[None], truth)
     return out
@@ -148,30 +154,71 @@ def _distribution_metrics(generated: Sequence[MotionClip], reference_ids: Sequen
     gen_emb, real_emb = embedder.encode_motion(generated), embedder.encode_motion(real)
     text_emb = embedder.encode_text([refs[i].text or refs[i].action for i in reference_ids])
     out["fid"] = M.fid(gen_emb, real_emb) if len(generated) >= 2 else float("nan")
-    try:
-        align = M.text_motion_alignment(text_emb, gen_emb, rng)
-        out.update({f"r_precision_top{k + 1}": float(v) for k, v in enumerate(align.r_precision)})
-        out["mm_dist"] = align.mm_dist
-    except ValueError:  # fewer than 32 pairs
-        out.update({"r_precision_top1": float("nan"), "r_precision_top2": float("nan"),
-                    "r_precision_top3": float("nan"), "mm_dist": float("nan")})
-    try:
-        out["diversity"] = M.diversity(gen_emb, rng)
-    except ValueError:  # fewer than 300 samples
-        out["diversity"] = float("nan")
-    out["mmodality"] = _mmodality(gen_emb, reference_ids, rng)
+    out.update(_alignment(text_emb, gen_emb, rng))
+    pairs = min(M.distribution.DIVERSITY_PAIRS, len(gen_emb))
+    out["diversity"] = M.diversity(gen_emb, rng, pairs) if pairs >= 2 else float("nan")
+    out["diversity_pairs"] = float(pairs)
+    out.update(_mmodality(gen_emb, reference_ids, rng))
     return out
 
 
-def _mmodality(embeddings: np.ndarray, reference_ids: Sequence[str], rng: np.random.Generator) -> float:
-    """MModality over storyboards with >= 10 samples each (NaN when none has)."""
+def _alignment(text_emb: np.ndarray, gen_emb: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
+    """R-Precision top-1/2/3 and MM Dist in groups of 32, or of all pairs when there are fewer.
+
+    Smaller groups than the protocol's 32 (a deviation, recorded as ``r_precision_group`` and
+    noted in the report) make R-Precision easier: compare rows of one report only.
+    """
+    group = min(M.distribution.R_PRECISION_GROUP, len(gen_emb))
+    out = {f"r_precision_top{k}": float("nan") for k in (1, 2, 3)}
+    out.update(mm_dist=float("nan"), r_precision_group=float(group))
+    if group >= 2:
+        align = M.text_motion_alignment(text_emb, gen_emb, rng, group, min(3, group))
+        out.update({f"r_precision_top{k + 1}": float(v) for k, v in enumerate(align.r_precision)})
+        out["mm_dist"] = align.mm_dist
+    return out
+
+
+def _mmodality(embeddings: np.ndarray, reference_ids: Sequence[str], rng: np.random.Generator) -> dict[str, float]:
+    """MModality over storyboards with >= 2 samples each, with 10 pairs per storyboard or, with fewer
+    samples, as many as there are samples (recorded as ``mmodality_pairs``; NaN when a storyboard has one)."""
     by_ref: dict[str, list[int]] = {}
     for i, ref in enumerate(reference_ids):
         by_ref.setdefault(ref, []).append(i)
-    groups = [idx[:min(len(v) for v in by_ref.values())] for idx in by_ref.values()]
-    if not groups or len(groups[0]) < M.distribution.MULTIMODALITY_PAIRS:
-        return float("nan")
-    return M.multimodality(np.stack([embeddings[g] for g in groups]), rng)
+    samples = min(len(v) for v in by_ref.values()) if by_ref else 0
+    pairs = min(M.distribution.MULTIMODALITY_PAIRS, samples)
+    if pairs < 2:
+        return {"mmodality": float("nan"), "mmodality_pairs": float(pairs)}
+    groups = np.stack([embeddings[idx[:samples]] for idx in by_ref.values()])  # (T, R, d)
+    return {"mmodality": M.multimodality(groups, rng, pairs), "mmodality_pairs": float(pairs)}
+
+
+def protocol_notes(aggregate: dict[str, dict[str, float]]) -> list[str]:
+    """Report lines for distribution metrics computed on fewer samples than the protocol's
+    (one line per distinct shortfall, naming the rows it applies to)."""
+    by_text: dict[str, list[str]] = {}
+    for name, row in aggregate.items():
+        small = [f"{what} {int(row[key])} (protocol {full})" for key, what, full in
+                 (("r_precision_group", "R-Precision / MM Dist groups of", M.distribution.R_PRECISION_GROUP),
+                  ("diversity_pairs", "Diversity pairs", M.distribution.DIVERSITY_PAIRS),
+                  ("mmodality_pairs", "MModality pairs", M.distribution.MULTIMODALITY_PAIRS))
+                 if key in row and np.isfinite(row[key]) and row[key] < full]
+        if small:
+            by_text.setdefault("; ".join(small), []).append(name)
+    return [f"{', '.join(names)}: {text} — too few clips for the protocol's sizes; compare rows of this report "
+            f"only." for text, names in by_text.items()]
+
+
+def load_evaluator(run_dir: str | Path, reference_dir: str | Path) -> Embedder:
+    """The frozen evaluator of ``run_dir`` (``s2c train evaluator``) for ``reference_dir``.
+
+    Raises:
+        InputFormatError: not an evaluator run, or one trained on another motion folder.
+    """
+    from sketch2colab.models.evaluator_api import FrozenEvaluator
+
+    evaluator = FrozenEvaluator.load(run_dir)
+    evaluator.check_reference(reference_dir)
+    return evaluator
 
 
 def evaluate_rows(inputs: EvaluationInputs, embedder: Embedder | None, seed: int) -> tuple[dict, dict]:
@@ -216,5 +263,6 @@ def run(generated_dir: str | Path, reference_dir: str | Path, storyboard_dir: st
                                                  "reference": str(reference_dir), "storyboard": str(storyboard_dir),
                                                  "aggregate": {names[k]: v for k, v in aggregate.items()},
                                                  "per_clip": {names[k]: v for k, v in per_clip.items()}})
-    write_report(out_dir, {names[k]: v for k, v in aggregate.items()}, title=f"Evaluation on the {split} split")
+    rows = {names[k]: v for k, v in aggregate.items()}
+    write_report(out_dir, rows, title=f"Evaluation on the {split} split", notes=protocol_notes(rows))
     return aggregate

@@ -7,11 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from sketch2colab.datasets.generated_shards import KIND, GenerationRecord, generated_clip_id, write_generated_shard
+from sketch2colab.datasets.generated_shards import (KIND, GenerationRecord, generated_clip_id, load_generation_records,
+                                                    write_generated_shard)
 from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, FolderInfo, shard_path, write_info
 from sketch2colab.pipelines.cli import main
+from sketch2colab.pipelines.evaluation.evaluate_stage import contact_frames
 from sketch2colab.pipelines.evaluation.report import format_value
+from sketch2colab.pipelines.training.ctmc_data import object_boxes
 
 
 def _generated(folder, clips, shift=(0.0, 0.0, 0.0), frames=None):
@@ -78,3 +81,70 @@ def test_bad_inputs_give_one_line_errors(training_chain, tmp_path, capsys):
 def test_values_format_as_the_report_prints_them():
     assert format_value(float("nan")) == "–" and format_value(-1e-9) == "0.0000"
     assert format_value((0.12345, 0.01)) == "0.1235 ± 0.0100"
+
+
+EVALUATOR_SMALL = ["evaluator.model.width=32", "evaluator.model.layers=1", "evaluator.model.heads=2",
+                   "evaluator.model.embed_dim=16", "evaluator.train.warmup_steps=2", "evaluator.train.steps=4",
+                   "evaluator.train.eval_every=4", "evaluator.train.checkpoint_every=4", "evaluator.train.log_every=4"]
+
+
+def _train_evaluator(motion_dir, out_dir) -> int:
+    argv = ["train", "evaluator", "--config", "tiny", "--set", f"data.motion_dir={motion_dir}",
+            "--set", f"evaluator.train.out_dir={out_dir}"]
+    for item in EVALUATOR_SMALL:
+        argv += ["--set", item]
+    return main(argv)
+
+
+@pytest.fixture(scope="module")
+def evaluator_run(training_chain, tmp_path_factory):
+    run = tmp_path_factory.mktemp("evaluator") / "run"
+    assert _train_evaluator(training_chain["motion"], run) == 0
+    return run
+
+
+def test_evaluator_fills_the_distribution_columns(training_chain, evaluator_run, tmp_path):
+    clips = list(load_motion_folder(training_chain["motion"], "val"))
+    gen = _generated(tmp_path / "copy", clips)
+    argv = ["evaluate", "--generated", str(gen), "--reference", str(training_chain["motion"]), "--storyboard",
+            str(training_chain["storyboard"]), "--out", str(tmp_path / "report"), "--split", "val",
+            "--evaluator", str(evaluator_run)]
+    assert main(argv) == 0
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())["aggregate"]
+    result, truth = metrics["generated"], metrics["ground truth"]
+    assert result["fid"] == pytest.approx(0.0, abs=1e-6)  # a copy has the reference's embeddings
+    for key in ("r_precision_top1", "r_precision_top2", "mm_dist", "diversity"):
+        assert np.isfinite(result[key]) and result[key] == pytest.approx(truth[key]), key
+    assert result["r_precision_group"] == len(clips) < 32 and np.isnan(result["mmodality"])  # 1 sample per clip
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert f"R-Precision / MM Dist groups of {len(clips)} (protocol 32)" in report
+
+
+def test_an_evaluator_of_another_folder_is_refused(training_chain, interhuman_chain, evaluator_run, tmp_path,
+                                                   capsys):
+    clips = list(load_motion_folder(interhuman_chain["motion"], "test"))
+    gen = _generated(tmp_path / "people", clips)
+    base = ["evaluate", "--generated", str(gen), "--reference", str(interhuman_chain["motion"]), "--storyboard",
+            str(interhuman_chain["storyboard"]), "--out", str(tmp_path / "r"), "--split", "val"]
+    for run, message in ((evaluator_run, "was trained on"), (tmp_path / "nowhere", "not an evaluator")):
+        capsys.readouterr()
+        assert main(base + ["--evaluator", str(run)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error:") and message in err and "\n" not in err, err
+
+
+def test_recorded_phase_occupancies_give_ece_and_brier(training_chain, tmp_path):
+    clips = list(load_motion_folder(training_chain["motion"], "val"))
+    gen = _generated(tmp_path / "occ", clips)
+    table = [c for c in load_motion_folder(gen, "val")]
+    records = [r for r in load_generation_records(gen, "val")]
+    t_lat = clips[0].num_frames // 4
+    occupancy = np.tile(np.array([0.2, 0.5, 0.3], np.float32), (t_lat, 1))  # π(contact) + π(hold) = 0.8
+    records = [GenerationRecord(**{**r.__dict__, "phase_occupancy": occupancy}) for r in records]
+    write_generated_shard(shard_path(gen, "val", 0), table, records)
+    assert _evaluate(training_chain, gen, tmp_path / "report") == 0
+    result = json.loads((tmp_path / "report" / "metrics.json").read_text())["per_clip"]["generated"]
+    contact = [contact_frames(c, object_boxes(training_chain["motion"])) for c in clips]
+    for row, truth in zip(result, contact):
+        assert row["brier"] == pytest.approx(float(np.mean((0.8 - truth) ** 2)), abs=1e-6)  # constant forecast
+        assert np.isfinite(row["ece"])
