@@ -131,7 +131,16 @@ def atomic_write_table(table: pa.Table, path: Path, row_group_size: int | None =
 
 
 def write_info(folder: Path, info: FolderInfo) -> None:
-    atomic_write_json(Path(folder) / INFO_PATH, asdict(info))
+    """Write ``meta/info.json``, leaving an identical file untouched: a stage re-run that changes
+    nothing keeps the folder's files (and mtimes, which :func:`fingerprint_files` hashes) as they were."""
+    path = Path(folder) / INFO_PATH
+    content = json.loads(json.dumps(asdict(info)))
+    try:
+        if json.loads(path.read_text()) == content:
+            return
+    except (OSError, ValueError):
+        pass
+    atomic_write_json(path, content)
 
 
 def read_info(folder: Path, kind: str | tuple[str, ...]) -> FolderInfo:

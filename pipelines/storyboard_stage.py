@@ -216,7 +216,8 @@ def run(motion_dir: str | Path, out_dir: str | Path, config: StoryboardConfig, w
         _import_ray()
     info = build_info(motion_dir, config, seed)
     _check_resumable(out_dir, info)
-    write_info(out_dir, info)
+    if not (out_dir / INFO_PATH).is_file():  # a resumed folder keeps its info.json (and its mtime) until _finish
+        write_info(out_dir, info)
     rels = [p.relative_to(motion_dir) for p in motion_shard_paths(motion_dir)]
     todo = [rel for rel in rels if not (out_dir / rel).is_file()]
     objects = _objects(motion_dir)
