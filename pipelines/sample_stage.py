@@ -135,7 +135,7 @@ def _items(pairs: Sequence[tuple[Storyboard, MotionClip]], generator) -> list[di
     return [ds[i] for i in range(len(ds))]
 
 
-def _generated_clip(ref: MotionClip, motion: dict[str, torch.Tensor], b: int, clip_id: str) -> MotionClip:
+def generated_clip(ref: MotionClip, motion: dict[str, torch.Tensor], b: int, clip_id: str) -> MotionClip:
     """Row b of decoded motion as a clip shaped like ``ref`` (present humans, objects, anchors)."""
     h, o, k = ref.num_humans, ref.num_objects, ref.object_anchors.shape[2]
     return ref.replace(clip_id=clip_id,
@@ -171,7 +171,7 @@ def sample_storyboards(generator, jobs: Sequence[tuple[Storyboard, MotionClip, i
         motion, occupancy = generator.sample(request)
         per_clip = (time.perf_counter() - began) / len(chunk)
         for b, ((sb, ref, r), seed) in enumerate(zip(chunk, seeds)):
-            clips.append(_generated_clip(ref, motion, b, generated_clip_id(sb.clip_id, r)))
+            clips.append(generated_clip(ref, motion, b, generated_clip_id(sb.clip_id, r)))
             records.append(GenerationRecord(clips[-1].clip_id, sb.clip_id, r, seed, sampler, steps,
                                             config.guidance_weight, per_clip, occupancy[b]))
         if progress is not None:
@@ -212,7 +212,8 @@ def run(checkpoint: str | Path, storyboard_dir: str | Path, out_dir: str | Path,
     fps = next(iter(refs.values())).fps
     info = _folder_info(config, generator, fps, inputs, steps)
     _check_resumable(out_dir, info)
-    write_info(out_dir, info)
+    if not (out_dir / INFO_PATH).is_file():  # a resumed folder keeps its info.json (same settings, checked)
+        write_info(out_dir, info)
     if (motion_dir / OBJECTS_PATH).is_file():
         (out_dir / OBJECTS_PATH).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(motion_dir / OBJECTS_PATH, out_dir / OBJECTS_PATH)
