@@ -20,11 +20,11 @@ from typing import Sequence
 from sketch2colab.datasets.errors import ConfigError, S2CError
 from sketch2colab.pipelines.cpu_share import sleep_idle_omp_threads
 from sketch2colab.pipelines import (cmd_synth, cmd_ingest, cmd_storyboard, cmd_render, cmd_info, cmd_train,
-                                    cmd_sample, cmd_evaluate, cmd_demo)
+                                    cmd_sample, cmd_evaluate, cmd_experiment, cmd_demo)
 
 # The sub-command modules, in the order `s2c --help` lists them.
 COMMAND_MODULES = (cmd_synth, cmd_ingest, cmd_storyboard, cmd_render, cmd_info, cmd_train, cmd_sample,
-                   cmd_evaluate, cmd_demo)
+                   cmd_evaluate, cmd_experiment, cmd_demo)
 
 
 class OneLineErrorParser(argparse.ArgumentParser):

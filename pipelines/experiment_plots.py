@@ -1,0 +1,185 @@
+"""The plots of ``s2c experiment`` (Fig. 4 style, Supp. S4.5 "Diagnostics"), PNGs with matplotlib.
+
+- ``error_curves.png``: per-clip error over the clip — the mean joint-position distance to the
+  reference, metres, per frame — as the median over test clips (all seeds) with the IQR band.
+- ``reliability.png``: the reliability diagram of the recorded contact probability
+  π(contact) + π(hold) against the reference's contacts (10 equal-width bins), with ECE.
+- ``contact_timing.png``: contact onsets of the generated clips against the reference's
+  (seconds, generated − reference; the first frame a clip enters contact), and the share of
+  clips in contact around the reference onset with its contact window shaded gray.
+- Energy vs solver step: drawn only if the generated folders record per-step energies; the
+  generated-shard format does not (yet), and the report says so.
+
+Each function returns the Markdown lines for ``report.md`` (an image, or why it is absent).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from sketch2colab.datasets.generated_shards import load_generation_records
+from sketch2colab.datasets.motion import MotionClip
+from sketch2colab.datasets.motion_shards import load_motion_folder
+from sketch2colab.models import metrics as M
+from sketch2colab.pipelines.evaluation.evaluate_stage import contact_frames, contact_probability_frames
+from sketch2colab.pipelines.experiment_stage import Row
+from sketch2colab.pipelines.training.ctmc_data import object_boxes
+
+BINS = 10
+WINDOW_S = 2.0  # contact-timing curves span the reference onset ± this, seconds
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _by_row(rows: Sequence[Row]) -> dict[str, list[Row]]:
+    out: dict[str, list[Row]] = {}
+    for row in rows:
+        if (row.generated / "meta" / "info.json").is_file():
+            out.setdefault(row.name, []).append(row)
+    return out
+
+
+def _pairs(rows: Sequence[Row], refs: dict[str, MotionClip], split: str):
+    """(generated clip, its reference, its recorded occupancy) of every seed's folder of one row."""
+    for row in rows:
+        records = {r.clip_id: r for r in load_generation_records(row.generated, split)}
+        for clip in load_motion_folder(row.generated, split):
+            rec = records[clip.clip_id]
+            yield clip, refs[rec.reference_clip_id], rec.phase_occupancy
+
+
+def frame_errors(clip: MotionClip, reference: MotionClip) -> np.ndarray:
+    """(N,) mean distance over humans and joints between a clip and its reference, metres."""
+    diff = np.asarray(clip.positions, np.float64) - np.asarray(reference.positions, np.float64)  # (H, N, 22, 3)
+    return np.linalg.norm(diff, axis=-1).mean(axis=(0, 2))
+
+
+def plot_error_curves(groups: dict[str, list[Row]], refs: dict, split: str, path: Path) -> list[str]:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name, rows in groups.items():
+        pairs = list(_pairs(rows, refs, split))
+        errors = np.stack([frame_errors(c, r) for c, r, _ in pairs])  # (clips, N)
+        t = np.arange(errors.shape[1]) / pairs[0][0].fps
+        q25, q50, q75 = np.percentile(errors, [25, 50, 75], axis=0)
+        ax.plot(t, q50, label=name)
+        ax.fill_between(t, q25, q75, alpha=0.25)
+    ax.set(xlabel="time in clip (s)", ylabel="joint position error (m)", title="Per-clip error: median, IQR")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return [f"![per-clip error curves]({path.name}) — per-frame mean joint distance to the reference over "
+            f"test clips: median (line) and interquartile range (band)."]
+
+
+def _calibration_data(rows: Sequence[Row], refs: dict, split: str, boxes: dict) -> tuple[np.ndarray, np.ndarray]:
+    probs, truths = [], []
+    for clip, ref, occ in _pairs(rows, refs, split):
+        if occ.ndim == 2 and occ.shape[-1] >= 2:
+            probs.append(contact_probability_frames(occ, clip.num_frames).numpy())
+            truths.append(contact_frames(ref, boxes))
+    if not probs:
+        return np.zeros(0), np.zeros(0, bool)
+    return np.concatenate(probs), np.concatenate(truths)
+
+
+def plot_reliability(groups: dict[str, list[Row]], refs: dict, split: str, boxes: dict, path: Path) -> list[str]:
+    data = {name: _calibration_data(rows, refs, split, boxes) for name, rows in groups.items()}
+    data = {name: d for name, d in data.items() if len(d[0])}
+    if not data:
+        return ["Reliability diagram: not drawn — no generated folder recorded a CTMC occupancy with S >= 2 "
+                "(the student sampled without phase scheduling), so there is no contact probability to calibrate."]
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4, 4))
+    edges = np.linspace(0, 1, BINS + 1)
+    for name, (prob, truth) in data.items():
+        which = np.clip(np.digitize(prob, edges[1:-1]), 0, BINS - 1)
+        used = [b for b in range(BINS) if (which == b).any()]
+        conf = [prob[which == b].mean() for b in used]
+        freq = [truth[which == b].mean() for b in used]
+        ece = 100.0 * M.expected_calibration_error(prob[None], truth[None])
+        ax.plot(conf, freq, "o-", label=f"{name} (ECE {ece:.1f} %)")
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+    ax.set(xlabel="predicted contact probability", ylabel="observed contact frequency", title="Reliability")
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return [f"![reliability diagram]({path.name}) — contact probability π(contact) + π(hold) against the "
+            f"reference's contacts, {BINS} bins."]
+
+
+def _onset(contact: np.ndarray) -> int | None:
+    """First frame entering contact after a frame out of contact (None: no such frame)."""
+    starts = np.flatnonzero(contact[1:] & ~contact[:-1]) + 1
+    return int(starts[0]) if len(starts) else None
+
+
+def plot_contact_timing(groups: dict[str, list[Row]], refs: dict, split: str, boxes: dict,
+                        path: Path) -> list[str]:
+    offsets: dict[str, list[float]] = {}
+    curves: dict[str, list[np.ndarray]] = {}
+    for name, rows in groups.items():
+        for clip, ref, _ in _pairs(rows, refs, split):
+            truth, made = contact_frames(ref, boxes), contact_frames(clip, boxes)
+            start, half = _onset(truth), int(round(WINDOW_S * clip.fps))
+            if start is None:
+                continue
+            got = _onset(made)
+            if got is not None:
+                offsets.setdefault(name, []).append((got - start) / clip.fps)
+            window = np.full(2 * half + 1, np.nan)
+            lo, hi = max(0, start - half), min(len(made), start + half + 1)
+            window[lo - start + half:hi - start + half] = made[lo:hi]
+            curves.setdefault(name, []).append(window)
+    if not curves:
+        return ["Contact-transition timing: not drawn — no reference test clip enters contact."]
+    plt = _pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(8, 3.2))
+    for name, windows in curves.items():
+        share = np.nanmean(np.stack(windows), axis=0)
+        right.plot(np.linspace(-WINDOW_S, WINDOW_S, len(share)), share, label=name)
+    right.axvspan(0, WINDOW_S, color="0.85", zorder=0)
+    right.set(xlabel="time from the reference's contact onset (s)", ylabel="share of clips in contact")
+    right.legend(fontsize=6)
+    names = list(offsets)
+    if names:
+        left.boxplot([offsets[n] for n in names], vert=False)
+        left.set_yticks(range(1, len(names) + 1), [n[:28] for n in names], fontsize=6)
+    left.axvline(0, color="k", lw=0.8)
+    left.set(xlabel="onset offset, generated − reference (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    summary = "; ".join(f"{n}: median |offset| {np.median(np.abs(v)):.2f} s over {len(v)} clips"
+                        for n, v in offsets.items())
+    return [f"![contact-transition timing]({path.name}) — left: contact-onset offsets; right: share of clips in "
+            f"contact around the reference onset (gray: after it). {summary or 'no generated clip entered contact.'}"]
+
+
+def write_plots(rows: Sequence[Row], motion_dir: Path, split: str, out_dir: Path) -> list[str]:
+    """All plots into ``out_dir`` (the report's folder); returns the report's Markdown lines."""
+    groups = _by_row([r for r in rows if r.key != "vqvae-reconstruction"])
+    if not groups:
+        return ["No generated folder to plot."]
+    refs = {c.clip_id: c for c in load_motion_folder(motion_dir, split)}
+    boxes = object_boxes(motion_dir)
+    plots = Path(out_dir) / "plots"
+    plots.mkdir(parents=True, exist_ok=True)
+    lines = plot_error_curves(groups, refs, split, plots / "error_curves.png")
+    lines += plot_reliability(groups, refs, split, boxes, plots / "reliability.png")
+    lines += plot_contact_timing(groups, refs, split, boxes, plots / "contact_timing.png")
+    lines.append("Energy vs solver step: not recorded — generated shards do not store the sampler's per-step "
+                 "energies (`models/sampler.py` SamplerTrace), so this plot is not drawn.")
+    return [line.replace("](", "](plots/", 1) if line.startswith("![") else line for line in lines]

@@ -1,0 +1,158 @@
+"""``EXP_DIR/report.md`` of ``s2c experiment``: Tables 2, S5, S6 and S7 shaped as in the supplement.
+
+Reads what the plan's steps wrote — each row's ``metrics.json`` (``s2c evaluate``), the
+generation records (seconds per clip) and ``timings.json`` (training wall / CPU seconds) — and
+writes ``report.md``, ``metrics.csv`` (every row, mean and std) and ``metrics.json`` (every row,
+every seed). A figure over several seeds is mean ± std (sample std, ddof = 1); seed-free rows
+(ground truth, VQ-VAE reconstruction) are single values.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from sketch2colab.datasets.generated_shards import load_generation_records
+from sketch2colab.datasets.shard_folder import atomic_write_json
+from sketch2colab.pipelines.evaluation.evaluate_stage import protocol_notes
+from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS, Value, markdown_table, write_csv
+from sketch2colab.pipelines.experiment_stage import (RECON, STUDENT, TEACHER, ExperimentOptions, Row,
+                                                     generated_rows, not_run_rows)
+
+GROUND_TRUTH = "ground truth"
+CALIBRATION = (("ece", "ECE (%) ↓", ""), ("brier", "Brier ↓", ""))
+# Table S7's rows: its label -> the row name of this report (the S = 3 full row is the student).
+S7_ROWS = {"No CTMC": "w/o CTMC", "3 (A/C/H)": "", "3 (A/C/H) w/o π-gate": "w/o π-gate",
+           "2": "S = 2", "4": "S = 4", "5": "S = 5"}
+
+
+def summarize(per_seed: Sequence[Mapping[str, float]]) -> dict[str, Value]:
+    """Mean ± std over seeds of each key (a plain value for one seed; NaN seeds are skipped)."""
+    keys = dict.fromkeys(k for row in per_seed for k in row)
+    out: dict[str, Value] = {}
+    for key in keys:
+        values = np.array([row[key] for row in per_seed if key in row], np.float64)
+        finite = values[np.isfinite(values)]
+        if len(per_seed) == 1 or len(finite) <= 1:
+            out[key] = float(finite[0]) if len(finite) else float("nan")
+        else:
+            out[key] = (float(finite.mean()), float(finite.std(ddof=1)))
+    return out
+
+
+def _aggregate(row: Row) -> tuple[dict, dict] | None:
+    path = row.evaluation / "metrics.json"
+    if not path.is_file():
+        return None
+    agg = json.loads(path.read_text())["aggregate"]
+    mine = dict(agg[row.name])
+    records = list(load_generation_records(row.generated))
+    mine["seconds_per_clip"] = float(np.mean([r.seconds for r in records])) if records else float("nan")
+    return mine, agg[GROUND_TRUTH]
+
+
+def collect(opts: ExperimentOptions) -> tuple[dict[str, list[dict]], list[Row]]:
+    """Per row name, the aggregate figures of each evaluated seed (ground truth first); and the rows."""
+    rows = generated_rows(opts)
+    per_row: dict[str, list[dict]] = {GROUND_TRUTH: []}
+    for row in rows:
+        found = _aggregate(row)
+        if found is None:
+            continue
+        mine, truth = found
+        per_row.setdefault(row.name, []).append(mine)
+        if not per_row[GROUND_TRUTH]:
+            per_row[GROUND_TRUTH].append(truth)
+    return {k: v for k, v in per_row.items() if v}, rows
+
+
+def _short(name: str, student: str) -> str:
+    """Table S5's variant name: "(full)" for the student row, else the ablation's name."""
+    if name == student:
+        return "(full) " + name[name.index("("):] if "(" in name else "(full)"
+    return name[len("Sketch2Colab "):] if name.startswith("Sketch2Colab ") else name
+
+
+def _training_seconds(timings: Mapping[str, Mapping[str, float]], stage: str, clock: str = "wall_s") -> Value:
+    """Mean ± std over seeds of the wall (or CPU) seconds of ``train <stage> (seed s)`` (or the one shared run)."""
+    values = [v[clock] for k, v in timings.items() if k == f"train {stage}" or k.startswith(f"train {stage} (seed")]
+    if not values:
+        return float("nan")
+    return float(values[0]) if len(values) == 1 else (float(np.mean(values)), float(np.std(values, ddof=1)))
+
+
+def efficiency_table(rows: Sequence[Row], summary: Mapping[str, Mapping[str, Value]],
+                     timings: Mapping[str, Mapping[str, float]]) -> str:
+    """Table S6: sampler steps, seconds per clip on this machine, training wall seconds."""
+    from sketch2colab.pipelines.evaluation.report import format_value
+
+    lines = ["| Method | Sampler steps | Inf. time (s / clip, this machine) | Train time (s wall / s CPU, this machine) |",
+             "|---|---|---|---|"]
+    seen = set()
+    for row in rows:
+        if row.name in seen or row.name not in summary or row.key not in (RECON, TEACHER, STUDENT):
+            continue
+        seen.add(row.name)
+        stage = {RECON: "vqvae", TEACHER: "teacher", STUDENT: "student"}[row.key]
+        what = " (student only)" if row.key == STUDENT else ""
+        steps = "encode + decode" if row.key == RECON else f"{row.steps} ({row.sampler.upper()})"
+        lines.append(f"| {row.name} | {steps} | {format_value(summary[row.name].get('seconds_per_clip'), 3)} | "
+                     f"{format_value(_training_seconds(timings, stage), 1)} / "
+                     f"{format_value(_training_seconds(timings, stage, 'cpu_s'), 1)}{what} |")
+    others = ", ".join(f"{s} {format_value(_training_seconds(timings, s), 1)} s"
+                       for s in ("align", "ctmc", "surrogate", "evaluator"))
+    return "\n".join(lines) + f"\n\nOther training stages (wall seconds): {others}."
+
+
+def _s7_table(summary: Mapping[str, Mapping[str, Value]], student: str) -> str:
+    rows = {}
+    for label, name in S7_ROWS.items():
+        key = student if not name else f"Sketch2Colab {name}"
+        if key in summary:
+            rows[label] = summary[key]
+    return markdown_table(rows, COLUMNS + CALIBRATION, label="S") if rows else "(no Table S7 row was run)"
+
+
+def _notes(opts: ExperimentOptions, summary: Mapping[str, Mapping[str, Value]]) -> list[str]:
+    plain = {name: {k: v[0] if isinstance(v, tuple) else v for k, v in row.items()} for name, row in summary.items()}
+    notes = protocol_notes(plain)
+    missing = not_run_rows(opts)
+    if missing:
+        notes.append("Rows not run: " + "; ".join(f"{name} ({why})" for name, why in missing.items()) + ".")
+    return notes
+
+
+def write_experiment_report(opts: ExperimentOptions, timings: Mapping[str, Mapping[str, float]],
+                            plot_lines: Sequence[str]) -> str:
+    """Write ``report.md``, ``metrics.csv`` and ``metrics.json`` into ``opts.out``; returns the Markdown."""
+    out = Path(opts.out)
+    per_row, rows = collect(opts)
+    summary = {name: summarize(values) for name, values in per_row.items()}
+    student = next((r.name for r in rows if r.key == STUDENT), "")
+    main_rows = [GROUND_TRUTH] + list(dict.fromkeys(r.name for r in rows if r.key in (RECON, TEACHER, STUDENT)))
+    ablations = [student] + list(dict.fromkeys(r.name for r in rows if r.key.startswith(f"{STUDENT}-")))
+    table2 = {n: summary[n] for n in main_rows if n in summary}
+    s5 = {_short(n, student): summary[n] for n in ablations if n in summary}
+    seeds = f"mean ± std over {opts.seeds} seeds" if opts.seeds > 1 else "one seed"
+    parts = [
+        f"# Experiment report ({opts.config} config, {opts.split} split, {seeds})",
+        "## Table 2: main results\n\n" + markdown_table(table2, COLUMNS),
+        "## Table S5: ablations (Average protocol)\n\n" + (markdown_table(s5, COLUMNS, label="Variant")
+                                                           if len(s5) > 1 else "(no ablation row was run)"),
+        "## Table S6: efficiency\n\n" + efficiency_table(rows, summary, timings),
+        "## Table S7: CTMC state granularity\n\n" + _s7_table(summary, student),
+        "## Further figures\n\n" + markdown_table({**table2, **{n: summary[n] for n in ablations[1:] if n in summary}},
+                                                  EXTRA_COLUMNS),
+        "## Plots\n\n" + "\n".join(plot_lines),
+        "## Notes\n\n" + "\n".join(f"- {n}" for n in _notes(opts, summary)),
+    ]
+    text = "\n\n".join(parts) + "\n"
+    (out / "report.md").write_text(text)
+    write_csv(out / "metrics.csv", summary)
+    atomic_write_json(out / "metrics.json", {"summary": {k: {m: list(v) if isinstance(v, tuple) else v
+                                                             for m, v in row.items()} for k, row in summary.items()},
+                                             "per_seed": per_row, "timings": dict(timings)})
+    return text

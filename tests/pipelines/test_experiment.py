@@ -1,0 +1,167 @@
+"""`s2c experiment` end to end on tiny widths and a few steps: every stage, every column, resume,
+the ablation switches, mean ± std over seeds, and bad options."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import re
+
+import numpy as np
+import pytest
+
+from sketch2colab.datasets.generated_shards import load_generation_records
+from sketch2colab.datasets.motion_shards import load_motion_folder
+from sketch2colab.datasets.shard_folder import list_shards
+from sketch2colab.pipelines.cli import main
+from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS
+from sketch2colab.pipelines.experiment_report import summarize
+from sketch2colab.pipelines.experiment_stage import (RETRAIN_ABLATIONS, SAMPLING_ABLATIONS, ExperimentOptions,
+                                                     build_plan)
+from sketch2colab.pipelines.sample_stage import SAMPLING_TABLE
+
+# Tiny widths and 2 steps per stage: the chain, not the quality (benchmarks/paper_table.py).
+TINY = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebook_sizes=[32, 32]",
+        "vqvae.train.batch_size=8", "vqvae.train.warmup_steps=2", "vqvae.model.kmeans_init=false",
+        "align.model.width=32", "align.model.embed_dim=32", "align.model.heads=2", "align.train.batch_size=8",
+        "teacher.model.widths=[16, 24]", "teacher.model.heads=2", "teacher.model.time_dim=32",
+        "teacher.model.route_dim=32", "teacher.train.batch_size=8", "teacher.train.warmup_steps=2",
+        "student.model.widths=[16, 24]", "student.model.heads=2", "student.model.time_dim=32",
+        "student.model.route_dim=32", "student.train.batch_size=8", "student.train.warmup_steps=2",
+        "ctmc.model.hidden=16", "ctmc.model.solver_steps=6", "ctmc.model.stride=2", "ctmc.train.batch_size=8",
+        "ctmc.train.warmup_steps=2", "ctmc.stats_batches=2", "surrogate.model.rank=4", "surrogate.model.groups=4",
+        "surrogate.train.batch_size=4", "surrogate.train.warmup_steps=2", "surrogate.num_probes=2",
+        "evaluator.model.width=32", "evaluator.model.layers=1", "evaluator.model.heads=2",
+        "evaluator.model.embed_dim=16", "evaluator.train.warmup_steps=2"]
+STEPS = [f"{s}.train.{k}=2" for s in ("vqvae", "align", "teacher", "ctmc", "surrogate", "student", "evaluator")
+         for k in ("steps", "eval_every", "checkpoint_every", "log_every")]
+
+
+def experiment_argv(out, raw, *extra: str) -> list[str]:
+    argv = ["experiment", "--config", "tiny", "--out", str(out), "--raw", str(raw), "--seeds", "1",
+            "--teacher-sampler", "ddim", "--teacher-steps", "2", "--student-steps", "2", *extra]
+    for item in TINY + STEPS:
+        argv += ["--set", item]
+    return argv
+
+
+@pytest.fixture(scope="module")
+def experiment(training_chain, tmp_path_factory):
+    """One tiny experiment with the sampling-time ablations: (folder, argv, status, printed)."""
+    out = tmp_path_factory.mktemp("experiment")
+    raw = training_chain["motion"].parent / "raw" / "core4d"  # the session chain's built-in CORE4D data
+    argv = experiment_argv(out, raw, "--ablations", "sampling")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        status = main(argv)
+    return out, argv, status, printed.getvalue()
+
+
+def _table(report: str, title: str) -> list[list[str]]:
+    block = report.split(f"## {title}")[1].split("\n## ")[0]
+    return [[c.strip() for c in line.strip("|").split("|")] for line in block.splitlines() if line.startswith("| ")]
+
+
+def test_experiment_writes_every_table_and_column(experiment):
+    out, _, status, printed = experiment
+    assert status == 0, printed
+    report = (out / "report.md").read_text()
+    table2 = _table(report, "Table 2")
+    header, rows = table2[0], table2[1:]
+    assert header[1:] == [h + (f" ({u})" if u else "") for _, h, u in COLUMNS]
+    names = [r[0] for r in rows]
+    assert names == ["ground truth", "VQ-VAE reconstruction", "COLLAGE teacher (DDIM-2)",
+                     "Sketch2Colab student (Heun-2, guided)"]
+    for row in rows:  # every column filled: a number, never "–"
+        assert all(re.fullmatch(r"-?\d+(\.\d+)?", cell) for cell in row[1:]), row
+    variants = [r[0] for r in _table(report, "Table S5")[1:]]
+    assert variants == ["(full) (Heun-2, guided)", *SAMPLING_ABLATIONS]
+    s6 = _table(report, "Table S6")
+    assert s6[0][1:4] == ["Sampler steps", "Inf. time (s / clip, this machine)",
+                          "Train time (s wall / s CPU, this machine)"]
+    assert [r[1] for r in s6[1:]] == ["encode + decode", "2 (DDIM)", "2 (HEUN)"]
+    assert [r[0] for r in _table(report, "Table S7")[1:]] == ["3 (A/C/H)", "3 (A/C/H) w/o π-gate"]
+    further = _table(report, "Further figures")[0]
+    assert {"Diversity →", "MModality ↑", "FMD ↓", "Contact F1 ↑"} <= set(further)
+    assert "Rows not run: w/o CTMC (retrains the student" in report  # listed, not silently missing
+    assert (out / "plots" / "error_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "Energy vs solver step: not recorded" in report
+    assert len(EXTRA_COLUMNS) and (out / "metrics.csv").read_text().startswith("method,")
+
+
+def test_experiment_prints_one_progress_line_per_stage(experiment):
+    out, _, _, printed = experiment
+    lines = [line for line in printed.splitlines() if re.match(r"\[\d+/\d+\] ", line)]
+    plan = build_plan(ExperimentOptions(config="tiny", out=out, seeds=1, ablations="sampling", raw="x"))
+    assert len(lines) == len(plan)
+    assert all(" -> " in line and re.search(r"elapsed \d+ s\)$", line) for line in lines)
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["train teacher (seed 0)"]["wall_s"] > 0
+
+
+def test_the_reconstruction_row_is_a_generated_folder_of_the_test_clips(experiment, training_chain):
+    out = experiment[0]
+    folder = out / "generated" / "vqvae-reconstruction"
+    refs = {c.clip_id: c for c in load_motion_folder(out / "motion", "test")}
+    clips = list(load_motion_folder(folder, "test"))
+    assert sorted(c.clip_id.split("#")[0] for c in clips) == sorted(refs)
+    for clip in clips:
+        ref = refs[clip.clip_id.split("#")[0]]
+        assert clip.positions.shape == ref.positions.shape and np.isfinite(clip.positions).all()
+    assert {r.sampler for r in load_generation_records(folder)} == {"vqvae"}
+
+
+def test_sampling_ablations_are_recorded_in_the_generated_folders(experiment):
+    out = experiment[0]
+    for name, sets in SAMPLING_ABLATIONS.items():
+        if sets is None:
+            continue
+        matches = [p for p in (out / "generated" / "seed-0").iterdir() if p.name.startswith("student-")]
+        info = [json.loads((p / "meta" / "info.json").read_text())["config"]["sample"]["overrides"] for p in matches]
+        assert list(sets) in info, name
+    for sets in (*(s for s in SAMPLING_ABLATIONS.values() if s), *RETRAIN_ABLATIONS.values()):
+        assert all("=" in item for item in sets)
+    assert all(item.startswith(SAMPLING_TABLE + ".") for s in SAMPLING_ABLATIONS.values() if s for item in s)
+
+
+def test_experiment_rerun_resumes_without_redoing_work(experiment, capsys):
+    out, argv, _, _ = experiment
+    shards = {p: p.read_bytes() for p in list_shards(out / "generated" / "seed-0" / "student")}
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("(done before;") >= 5  # the evaluations (and the built-in data) are kept
+    assert {p: p.read_bytes() for p in list_shards(out / "generated" / "seed-0" / "student")} == shards
+    assert "already at step 2 of 2; nothing to train" in (out / "logs" / "train-teacher-seed-0.log").read_text()
+
+
+def test_sample_set_overrides_only_student_sampling_keys(experiment, capsys):
+    out = experiment[0]
+    base = ["sample", "--storyboard", str(out / "storyboard"), "--out", str(out / "bad"), "--steps", "2"]
+    cases = [(["--checkpoint", str(out / "runs" / "seed-0" / "student"), "--set", "student.model.heads=3"],
+              "student.sampling.KEY=VALUE"),
+             (["--checkpoint", str(out / "runs" / "seed-0" / "student"), "--set",
+               "student.sampling.guidance.no_such_key=1"], "no_such_key"),
+             (["--checkpoint", str(out / "runs" / "seed-0" / "teacher"), "--sampler", "ddim", "--set",
+               "student.sampling.guidance.eta_raw=0"], "student runs")]
+    for extra, message in cases:
+        capsys.readouterr()
+        assert main(base + extra) == 2, extra
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error:") and message in err and "\n" not in err, err
+
+
+def test_seeds_summarize_as_mean_and_sample_std():
+    rows = [{"key_2d": 1.0, "fid": float("nan")}, {"key_2d": 3.0, "fid": 2.0}]
+    summary = summarize(rows)
+    assert summary["key_2d"] == pytest.approx((2.0, np.sqrt(2.0)))  # std with ddof = 1
+    assert summary["fid"] == 2.0  # one finite seed: a plain value
+    assert summarize([{"key_2d": 0.5}]) == {"key_2d": 0.5}
+
+
+def test_experiment_bad_options_exit_2(tmp_path, capsys):
+    for extra, message in ((["--stages", "bogus"], "bogus"), (["--seeds", "0"], ">= 1")):
+        capsys.readouterr()
+        assert main(["experiment", "--out", str(tmp_path / "e"), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and "\n" not in err
