@@ -5,7 +5,11 @@ Runs, through the same code paths as the individual commands (each step is print
 as given to ``--out``, the config by its bundled name, ``--resume`` on training commands)::
 
     synth (CORE4D + InterHuman formats) -> ingest both -> storyboard (CORE4D clips)
-      -> render one strip -> train vqvae (a few steps) -> train align (a few steps)
+      -> render one strip -> train vqvae -> align -> teacher -> ctmc -> surrogate -> student
+      -> evaluator (a few steps each) -> sample the test split with the student
+      -> evaluate -> render one generated clip (gif) next to its reference and storyboard
+
+and ends by printing the evaluation's table (``report/report.md``).
 
 Re-running with the same ``--out`` resumes: finished stages are reused, training continues
 from its checkpoints (``--resume``; a finished run says so and trains nothing). The demo ends
@@ -26,6 +30,11 @@ from typing import Callable
 from sketch2colab.datasets.errors import S2CError
 
 
+# Training steps of the stages after align (the demo shows the chain; benchmarks/paper_table.py the quality).
+DEFAULT_STEPS = {"teacher": 60, "ctmc": 20, "surrogate": 20, "student": 40, "evaluator": 40}
+FROZEN_STAGES = ("teacher", "ctmc", "surrogate", "student")
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("demo", help="run the whole chain on the built-in data (tiny config)",
                               description=__doc__.split("\n\n")[0])
@@ -35,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default="tiny", help="training config (default: the bundled tiny)")
     p.add_argument("--vqvae-steps", type=int, default=150, help="VQ-VAE training steps (default 150)")
     p.add_argument("--align-steps", type=int, default=60, help="alignment training steps (default 60)")
+    for stage, steps in DEFAULT_STEPS.items():
+        p.add_argument(f"--{stage}-steps", type=int, default=steps, help=f"{stage} training steps (default {steps})")
+    p.add_argument("--sample-steps", type=int, default=10, help="the student's Heun steps when sampling (default 10)")
     p.add_argument("--workers", type=int, default=1, help="storyboard worker processes")
     p.set_defaults(func=run)
 
@@ -42,8 +54,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _plan(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
     """The demo's steps as (title, s2c argv) pairs; training steps always pass ``--resume``
     (a fresh run starts at step 0), so every printed command can be pasted again."""
-    if min(args.clips, args.vqvae_steps, args.align_steps, args.workers) < 1:
-        raise S2CError("--clips, --vqvae-steps, --align-steps and --workers must be >= 1")
+    counts = [args.clips, args.vqvae_steps, args.align_steps, args.workers, args.sample_steps,
+              *(getattr(args, f"{stage}_steps") for stage in DEFAULT_STEPS)]
+    if min(counts) < 1:
+        raise S2CError("--clips, --workers and every --*-steps must be >= 1")
     from sketch2colab.pipelines.training.experiment import load_experiment
 
     frames = load_experiment(args.config).data.clip_frames  # N: the clips align and later stages train on
@@ -81,14 +95,39 @@ def _plan(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
         ("train the 2D/3D alignment encoders",
          train("align", args.align_steps, [f"align.vqvae_checkpoint={runs / 'vqvae'}"])),
     ]
-    return plan
+    frozen = {stage: [f"{stage}.vqvae_checkpoint={runs / 'vqvae'}", f"{stage}.align_checkpoint={runs / 'align'}"]
+              for stage in FROZEN_STAGES}
+    frozen["student"] += [f"student.{name}_checkpoint={runs / name}" for name in ("teacher", "ctmc", "surrogate")]
+    titles = {"teacher": "train the diffusion teacher", "ctmc": "train the CTMC phase scheduler",
+              "surrogate": "train the Jacobian surrogate", "student": "distil the rectified-flow student",
+              "evaluator": "train the text-motion evaluator (for FID, R-Precision, MM Dist)"}
+    for stage in DEFAULT_STEPS:
+        plan.append((titles[stage], train(stage, getattr(args, f"{stage}_steps"), frozen.get(stage, []))))
+    return plan + _generation_plan(args, out)
 
 
-def _first_clip(sb_dir: Path) -> str:
-    """A clip id of the storyboard folder (the first row of the first shard, train first)."""
+def _generation_plan(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str] | Callable[[], list[str]]]]:
+    """Sample the test split with the student, evaluate it, render one generated clip."""
+    motion, sb, runs, gen = out / "motion" / "core4d", out / "storyboard" / "core4d", out / "runs", out / "generated"
+    label = f"Sketch2Colab student (Heun-{args.sample_steps})"
+    return [
+        ("sample the test storyboards with the student (guided Heun)",
+         ["sample", "--checkpoint", str(runs / "student"), "--storyboard", str(sb), "--out", str(gen), "--split", "test",
+          "--steps", str(args.sample_steps), "--seed", str(args.seed)]),
+        ("evaluate the generated motion (the paper's columns, ground truth for reference)",
+         ["evaluate", "--generated", str(gen), "--reference", str(motion), "--storyboard", str(sb), "--out",
+          str(out / "report"), "--split", "test", "--evaluator", str(runs / "evaluator"), "--label", label]),
+        ("render one generated clip next to its reference and storyboard",
+         lambda: ["render", "--motion", str(gen), "--clip", _first_clip(sb, "test"), "--reference", str(motion),
+                  "--storyboard", str(sb), "--out", str(out / "clip.gif"), "--panel-size", "160"]),
+    ]
+
+
+def _first_clip(sb_dir: Path, split: str | None = None) -> str:
+    """A clip id of the storyboard folder (the first row of the first shard of ``split``, or train first)."""
     from sketch2colab.storyboard.shards import load_storyboard_folder
 
-    for board in load_storyboard_folder(sb_dir):
+    for board in load_storyboard_folder(sb_dir, split):
         return board.clip_id
     raise S2CError(f"{sb_dir}: no storyboards were written; see {sb_dir / 'meta' / 'skipped.json'}")
 
@@ -129,8 +168,12 @@ def run(args: argparse.Namespace) -> int:
                        ("motion", "motion shard folders, one per source (s2c info DIR)"),
                        ("storyboard", "storyboard shard folder of the CORE4D clips"),
                        ("strip.png", "one rendered storyboard strip"),
-                       ("runs", "checkpoints, metrics.csv and resolved configs of both stages")):
+                       ("runs", "checkpoints, metrics.csv and resolved configs of every training stage"),
+                       ("generated", "the student's motion for the test storyboards (generated motion shards)"),
+                       ("report", "metrics.json, metrics.csv, report.md of the evaluation"),
+                       ("clip.gif", "one generated clip next to its reference and storyboard")):
         print(f"  {out / name}: {what}")
-    for stage in ("vqvae", "align"):
+    for stage in ("vqvae", "align", *DEFAULT_STEPS):
         print(f"  {stage} val figures: {json.dumps(final_val_metrics(out / 'runs' / stage))}")
+    print("\n" + (out / "report" / "report.md").read_text().split("Further figures:")[0].strip())
     return 0

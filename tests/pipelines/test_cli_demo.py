@@ -22,7 +22,9 @@ from sketch2colab.storyboard import load_storyboard_folder
 def demo(tmp_path_factory):
     """The demo run once: (its folder, its argv, its exit status, what it printed)."""
     out = tmp_path_factory.mktemp("demo")
-    argv = ["demo", "--out", str(out), "--clips", "12", "--vqvae-steps", "4", "--align-steps", "3"]
+    argv = ["demo", "--out", str(out), "--clips", "12", "--vqvae-steps", "4", "--align-steps", "3",
+            "--teacher-steps", "2", "--ctmc-steps", "2", "--surrogate-steps", "2", "--student-steps", "2",
+            "--evaluator-steps", "2", "--sample-steps", "2"]
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
         status = main(argv)
@@ -47,6 +49,23 @@ def test_demo_runs_every_stage(demo, capsys):
         figures = final_val_metrics(out / "runs" / stage)
         assert figures and all(np.isfinite(v) for v in figures.values())
     assert "mpjpe_mm" in final_val_metrics(out / "runs" / "vqvae")
+    for stage in ("teacher", "ctmc", "surrogate", "student", "evaluator"):
+        assert json.loads((out / "runs" / stage / "latest.json").read_text())["step"] == 2, stage
+    tests = {c.clip_id for c in load_motion_folder(out / "motion" / "core4d", "test")}
+    generated = list(load_motion_folder(out / "generated", "test"))
+    assert {c.clip_id.split("#")[0] for c in generated} == tests and all(np.isfinite(c.positions).all()
+                                                                        for c in generated)
+    metrics = json.loads((out / "report" / "metrics.json").read_text())["aggregate"]
+    assert set(metrics) == {"Sketch2Colab student (Heun-2)", "ground truth"}
+    assert np.isfinite(metrics["Sketch2Colab student (Heun-2)"]["fid"])  # the evaluator's columns are filled
+    from PIL import Image
+    assert Image.open(out / "clip.gif").n_frames == generated[0].num_frames
+
+
+def test_demo_ends_with_the_report_table(demo):
+    _, _, _, printed = demo
+    tail = printed.split("demo finished in")[1]
+    assert "| Sketch2Colab student (Heun-2) |" in tail and "| ground truth |" in tail and "Key-2D ↓ (÷ s_2D)" in tail
 
 
 def test_demo_rerun_resumes_without_redoing_work(demo, capsys):
@@ -69,15 +88,17 @@ def test_demo_bad_options_exit_2(tmp_path, capsys):
 def test_demo_prints_commands_a_user_can_paste(demo, capsys):
     out, _, _, printed = demo
     commands = [shlex.split(line[2:]) for line in printed.splitlines() if line.startswith("$ s2c ")]
-    assert [c[1] for c in commands] == ["synth", "ingest", "ingest", "storyboard", "render", "train", "train"]
+    assert [c[1] for c in commands] == ["synth", "ingest", "ingest", "storyboard", "render", *["train"] * 7,
+                                        "sample", "evaluate", "render"]
     for argv in commands:
         if "--config" in argv:
             assert argv[argv.index("--config") + 1] == "tiny"  # the bundled name, not a site-packages path
         if argv[1] == "train":
             assert argv[-1] == "--resume"
     capsys.readouterr()
-    for argv in commands[4:]:  # render and both trainings, pasted after the demo has run
+    for argv in commands[4:]:  # render, the trainings, sample, evaluate, render, pasted after the demo has run
         assert main(argv[1:]) == 0, argv
     pasted = capsys.readouterr().out
     assert "already at step 4 of 4" in pasted and "already at step 3 of 3" in pasted
+    assert "0 shards written" in pasted  # sampling resumed: nothing left to do
     assert re.search(r"demo finished in \d+ s wall clock, \d+ s CPU", printed)
