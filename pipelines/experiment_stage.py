@@ -178,9 +178,9 @@ def not_run_rows(opts: ExperimentOptions) -> dict[str, str]:
     out = {name: "no sampling-time switch in the sampler yet" for name, sets in SAMPLING_ABLATIONS.items()
            if sets is None and opts.ablations != "none"}
     if opts.ablations != "all":
-        why = "retrains the student; run with --ablations all" if opts.ablations == "sampling" else \
-            "run with --ablations sampling or all"
-        out.update({name: why for name in RETRAIN_ABLATIONS})
+        for name, sets in RETRAIN_ABLATIONS.items():
+            what = "the CTMC and the student" if _split_overrides(sets)[0] else "the student"
+            out[name] = f"retrains {what}; run with --ablations all"
     if opts.ablations == "none":
         out.update({name: "run with --ablations sampling" for name in SAMPLING_ABLATIONS})
     return out

@@ -1,0 +1,108 @@
+"""Table 2 on the built-in CORE4D-format data with the tiny config, within a CPU budget (issue 10 §4).
+
+Wraps ``s2c experiment --config tiny --ablations sampling`` on the built-in generator's CORE4D
+format and prints the Table 2 block of its report, then the issue's two checks, each against
+its baseline measured in the same run, as a ratio:
+
+1. the guided student against the teacher (the baseline) on Key-2D and Traj-2D: the target is
+   a reduction >= 30 % (the paper: 0.032 vs 0.051 and 0.078 vs 0.140);
+2. the "w/o energy" row against the full student (the baseline) on Anchor-Err and
+   Penetration: the target is w/o energy worse (higher) on both.
+
+The budget. ``--minutes`` (default 60) is split over the training stages by
+:data:`BUDGET_SHARES` and passed to each as ``<stage>.train.max_minutes`` (wall clock in the
+training loop; the tiny config's ``steps`` stay the upper bound, so a short budget stops the
+cosine schedule early). The rest of the budget is left for data, sampling (the teacher's
+DDPM-1000 on every test clip) and evaluation, which are not capped. The script prints the wall
+and CPU seconds it took (``time.process_time``: the machine may be shared).
+
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/paper_table.py [--minutes 60] [--seeds 1]
+[--clips 48] [--out DIR] [--set KEY=VALUE ...]``; re-running with the same ``--out`` resumes.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "2")  # before numpy / torch are imported
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+# Share of --minutes each training stage may use (the seeded stages share theirs over seeds);
+# what is left (0.2) covers data, sampling and evaluation.
+BUDGET_SHARES = {"vqvae": 0.20, "align": 0.04, "evaluator": 0.04, "teacher": 0.24, "ctmc": 0.03,
+                 "surrogate": 0.03, "student": 0.22}
+SEEDED = ("teacher", "ctmc", "surrogate", "student")
+TEACHER_ROW, STUDENT_KEY, NO_ENERGY = "COLLAGE teacher (DDPM-1000)", "student", "Sketch2Colab w/o energy"
+
+
+def budget_overrides(minutes: float, seeds: int) -> list[str]:
+    """``<stage>.train.max_minutes`` for every training stage from the budget."""
+    return [f"{stage}.train.max_minutes={minutes * share / (seeds if stage in SEEDED else 1):.4f}"
+            for stage, share in BUDGET_SHARES.items()]
+
+
+def _mean(value) -> float:
+    return float(value[0] if isinstance(value, list) else value)
+
+
+def check_lines(summary: dict) -> list[str]:
+    """The issue's two checks as measured (ratios against the baselines of the same run)."""
+    student = next(name for name in summary if name.startswith("Sketch2Colab student"))
+    lines = []
+    for key, label in (("key_2d", "Key-2D"), ("traj_2d", "Traj-2D")):
+        s, t = _mean(summary[student][key]), _mean(summary[TEACHER_ROW][key])
+        drop = 1.0 - s / t
+        verdict = "meets" if drop >= 0.30 else "misses"
+        lines.append(f"check 1, {label}: student {s:.4f} vs teacher {t:.4f} (baseline): ratio {s / t:.3f}, "
+                     f"{100 * drop:.1f} % lower -> {verdict} the >= 30 % target")
+    if NO_ENERGY not in summary:
+        return lines + ["check 2: the w/o energy row was not run"]
+    for key, label in (("anchor_err", "Anchor-Err"), ("penetration", "Penetration")):
+        a, f = _mean(summary[NO_ENERGY][key]), _mean(summary[student][key])
+        verdict = "worse, as the target" if a > f else "not worse: the target does not hold"
+        ratio = f"ratio {a / f:.3f}" if f else "full row 0"
+        lines.append(f"check 2, {label}: w/o energy {a:.5f} vs full {f:.5f} (baseline): {ratio} -> {verdict}")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--minutes", type=float, default=60.0, help="training budget, minutes (default 60)")
+    parser.add_argument("--seeds", type=int, default=1, help="seeds (default 1; the paper's 3 triple the cost)")
+    parser.add_argument("--clips", type=int, default=48, help="built-in sequences (default 48)")
+    parser.add_argument("--out", default="", help="experiment folder (default: a temporary one)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+
+    from sketch2colab.pipelines.cli import main as s2c
+
+    out = Path(args.out or tempfile.mkdtemp(prefix="paper-table-"))
+    command = ["experiment", "--config", "tiny", "--out", str(out), "--seeds", str(args.seeds), "--clips",
+               str(args.clips), "--ablations", "sampling"]
+    for item in budget_overrides(args.minutes, args.seeds) + args.overrides:
+        command += ["--set", item]
+    print(f"budget {args.minutes:g} min; threads {os.environ['OMP_NUM_THREADS']}\n$ s2c {' '.join(command)}",
+          flush=True)
+    wall, cpu = time.perf_counter(), time.process_time()
+    status = s2c(command)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    if status:
+        return status
+    report = (out / "report.md").read_text()
+    print("\n" + report.split("## Table S5")[0].split("## Table 2: main results")[1].strip())
+    summary = json.loads((out / "metrics.json").read_text())["summary"]
+    print("\n" + "\n".join(check_lines(summary)))
+    print(f"\nwall {wall:.0f} s, CPU {cpu:.0f} s (time.process_time, this process's threads); report: "
+          f"{out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
