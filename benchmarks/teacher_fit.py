@@ -108,7 +108,7 @@ def train_within(stage: str, sets: list[str], minutes: float, out: Path, calibra
 
 def vqvae_reconstruction(generator, boards, refs) -> list:
     """The frozen VQ-VAE's encode -> decode of each reference clip (row c)."""
-    from sketch2colab.pipelines.sample_stage import _generated_clip, _items
+    from sketch2colab.pipelines.sample_stage import _items, generated_clip
 
     c = generator.frozen.decoder.config
     batch = collate_batch(_items([(sb, refs[sb.clip_id]) for sb in boards], generator), c.max_humans, c.max_objects)
@@ -116,7 +116,7 @@ def vqvae_reconstruction(generator, boards, refs) -> list:
         z = generator.frozen.decoder.encode(batch["features"], batch["entity_mask"])
         motion = generator.frozen.decoder.decode(z, batch["entity_mask"])
     motion = {k: v.float().cpu() for k, v in motion.items()}
-    return [_generated_clip(refs[sb.clip_id], motion, b, sb.clip_id) for b, sb in enumerate(boards)]
+    return [generated_clip(refs[sb.clip_id], motion, b, sb.clip_id) for b, sb in enumerate(boards)]
 
 
 def main() -> None:
