@@ -10,13 +10,14 @@ its baseline measured in the same run, as a ratio:
    Penetration: the target is w/o energy worse (higher) on both.
 
 The budget. ``--minutes`` (default 60) is split over the training stages by
-:data:`BUDGET_SHARES` and passed to each as ``<stage>.train.max_minutes`` (wall clock in the
-training loop; the tiny config's ``steps`` stay the upper bound, so a short budget stops the
-cosine schedule early). The rest of the budget is left for data, sampling (the teacher's
+:data:`BUDGET_SHARES` and passed to each as ``<stage>.train.max_minutes`` on the CPU clock
+(``max_minutes_clock = "cpu"``: this process's CPU time in the training loop, which the other
+processes of a shared machine do not eat into; ``--clock wall`` for wall clock). The tiny
+config's ``steps`` stay the upper bound, so a short budget stops the cosine schedule early. The rest of the budget is left for data, sampling (the teacher's
 DDPM-1000 on every test clip) and evaluation, which are not capped. The script prints the wall
 and CPU seconds it took (``time.process_time``: the machine may be shared).
 
-Usage: ``OMP_NUM_THREADS=1 python benchmarks/paper_table.py [--minutes 60] [--seeds 1]
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/paper_table.py [--minutes 60] [--clock cpu|wall] [--seeds 1]
 [--clips 48] [--out DIR] [--set KEY=VALUE ...]``; re-running with the same ``--out`` resumes.
 """
 
@@ -42,10 +43,13 @@ SEEDED = ("teacher", "ctmc", "surrogate", "student")
 TEACHER_ROW, STUDENT_KEY, NO_ENERGY = "COLLAGE teacher (DDPM-1000)", "student", "Sketch2Colab w/o energy"
 
 
-def budget_overrides(minutes: float, seeds: int) -> list[str]:
-    """``<stage>.train.max_minutes`` for every training stage from the budget."""
-    return [f"{stage}.train.max_minutes={minutes * share / (seeds if stage in SEEDED else 1):.4f}"
-            for stage, share in BUDGET_SHARES.items()]
+def budget_overrides(minutes: float, seeds: int, clock: str = "cpu") -> list[str]:
+    """``<stage>.train.max_minutes`` (on ``clock``) for every training stage from the budget."""
+    out = []
+    for stage, share in BUDGET_SHARES.items():
+        out += [f"{stage}.train.max_minutes={minutes * share / (seeds if stage in SEEDED else 1):.4f}",
+                f"{stage}.train.max_minutes_clock={clock}"]
+    return out
 
 
 def _mean(value) -> float:
@@ -75,6 +79,7 @@ def check_lines(summary: dict) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=60.0, help="training budget, minutes (default 60)")
+    parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu", help="budget clock (default cpu)")
     parser.add_argument("--seeds", type=int, default=1, help="seeds (default 1; the paper's 3 triple the cost)")
     parser.add_argument("--clips", type=int, default=48, help="built-in sequences (default 48)")
     parser.add_argument("--out", default="", help="experiment folder (default: a temporary one)")
@@ -86,9 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out or tempfile.mkdtemp(prefix="paper-table-"))
     command = ["experiment", "--config", "tiny", "--out", str(out), "--seeds", str(args.seeds), "--clips",
                str(args.clips), "--ablations", "sampling"]
-    for item in budget_overrides(args.minutes, args.seeds) + args.overrides:
+    for item in budget_overrides(args.minutes, args.seeds, args.clock) + args.overrides:
         command += ["--set", item]
-    print(f"budget {args.minutes:g} min; threads {os.environ['OMP_NUM_THREADS']}\n$ s2c {' '.join(command)}",
+    print(f"budget {args.minutes:g} {args.clock} min of training; threads {os.environ['OMP_NUM_THREADS']}\n$ s2c {' '.join(command)}",
           flush=True)
     wall, cpu = time.perf_counter(), time.process_time()
     status = s2c(command)

@@ -34,7 +34,7 @@ import os
 import shutil
 import time
 from contextlib import nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
@@ -64,7 +64,8 @@ class TrainConfig:
     ``steps`` (``"cosine"``; resuming with another ``steps`` reshapes the rest of that curve).
     ``max_minutes`` > 0 stops the run after that much wall-clock time
     in the training loop (evaluation and checkpoint at the step reached); ``--resume``
-    continues it to ``steps``.
+    continues it to ``steps``. ``max_minutes_clock = "cpu"`` measures it in this process's CPU
+    time instead (``time.process_time``), which other processes on a shared machine do not eat into.
     """
 
     out_dir: str = "runs/tiny/stage"
@@ -83,6 +84,7 @@ class TrainConfig:
     amp: bool = True
     num_workers: int = 0
     max_minutes: float = 0.0
+    max_minutes_clock: str = "wall"
     lr_schedule: str = "constant"
     lr_final_ratio: float = 0.05
 
@@ -97,6 +99,8 @@ class TrainConfig:
             raise ConfigError(f"train.ema_decay must be in [0, 1) (0 disables EMA), got {self.ema_decay}")
         if self.max_minutes < 0:
             raise ConfigError(f"train.max_minutes must be >= 0 (0 = no limit), got {self.max_minutes}")
+        if self.max_minutes_clock not in ("wall", "cpu"):
+            raise ConfigError(f"train.max_minutes_clock must be 'wall' or 'cpu', got {self.max_minutes_clock!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ConfigError(f"train.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if not 0.0 <= self.lr_final_ratio <= 1.0:
@@ -328,17 +332,22 @@ class _Run:
     world: int
     started: float
     elapsed_before: float = 0.0
+    cpu_started: float = field(default_factory=time.process_time)
 
     def elapsed_s(self) -> float:
         """Wall-clock seconds of training of this run folder, over all invocations."""
         return self.elapsed_before + time.monotonic() - self.started
 
     def out_of_time(self) -> bool:
-        """True once ``max_minutes`` have passed (rank 0's clock decides for every rank)."""
+        """True once ``max_minutes`` have passed on ``max_minutes_clock`` (rank 0's clock decides for every rank)."""
         limit = self.stage.train.max_minutes
         if limit <= 0:
             return False
-        flag = torch.tensor(float(time.monotonic() - self.started > 60.0 * limit), device=self.device)
+        if self.stage.train.max_minutes_clock == "cpu":
+            spent = time.process_time() - self.cpu_started
+        else:
+            spent = time.monotonic() - self.started
+        flag = torch.tensor(float(spent > 60.0 * limit), device=self.device)
         if self.world > 1:
             dist.broadcast(flag, src=0)  # NCCL needs the flag on the rank's GPU, hence device=
         return bool(flag)

@@ -380,3 +380,13 @@ def test_max_minutes_stops_early_and_resume_finishes(training_chain, tmp_path):
     run_stage("vqvae", load_experiment(CONFIG, sets[:-1]), resume=True)
     assert json.loads((run / "latest.json").read_text())["step"] == 5
     assert [s for s, n, _ in _rows(run, "train") if n == "loss"] == [1, 2, 3, 4, 5]
+
+
+def test_max_minutes_on_the_cpu_clock_stops_early(training_chain, tmp_path):
+    run = tmp_path / "run"
+    sets = _data(training_chain) + SMALL_VQVAE + [f"vqvae.train.out_dir={run}", "vqvae.train.steps=5",
+                                                  "vqvae.train.max_minutes=1e-9", "vqvae.train.max_minutes_clock=cpu"]
+    run_stage("vqvae", load_experiment(CONFIG, sets))
+    assert json.loads((run / "latest.json").read_text())["step"] == 1  # one step costs more than 1e-9 CPU minutes
+    with pytest.raises(ConfigError, match="max_minutes_clock"):
+        harness.TrainConfig(max_minutes_clock="gpu")
