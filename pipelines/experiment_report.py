@@ -24,6 +24,10 @@ from sketch2colab.pipelines.experiment_stage import (RECON, STUDENT, TEACHER, Ex
 
 GROUND_TRUTH = "ground truth"
 CALIBRATION = (("ece", "ECE (%) ↓", ""), ("brier", "Brier ↓", ""))
+# Table S5's variants, in its order (names of experiment_stage's ablation dicts); the π-gate and
+# the CTMC granularities are Table S7's.
+S5_ROWS = ("w/o energy", "w/o CTMC", "w/o COLLAGE grounding", "w/o temporal bias", "parallel ControlNets",
+           "trajectory-only route")
 # Table S7's rows: its label -> the row name of this report (the S = 3 full row is the student).
 S7_ROWS = {"No CTMC": "w/o CTMC", "3 (A/C/H)": "", "3 (A/C/H) w/o π-gate": "w/o π-gate",
            "2": "S = 2", "4": "S = 4", "5": "S = 5"}
@@ -134,8 +138,9 @@ def write_experiment_report(opts: ExperimentOptions, timings: Mapping[str, Mappi
     student = next((r.name for r in rows if r.key == STUDENT), "")
     main_rows = [GROUND_TRUTH] + list(dict.fromkeys(r.name for r in rows if r.key in (RECON, TEACHER, STUDENT)))
     ablations = [student] + list(dict.fromkeys(r.name for r in rows if r.key.startswith(f"{STUDENT}-")))
+    s5_names = [student] + [f"Sketch2Colab {n}" for n in S5_ROWS]
     table2 = {n: summary[n] for n in main_rows if n in summary}
-    s5 = {_short(n, student): summary[n] for n in ablations if n in summary}
+    s5 = {_short(n, student): summary[n] for n in s5_names if n in summary}
     seeds = f"mean ± std over {opts.seeds} seeds" if opts.seeds > 1 else "one seed"
     parts = [
         f"# Experiment report ({opts.config} config, {opts.split} split, {seeds})",

@@ -29,13 +29,14 @@ import contextlib
 import json
 import os
 import re
+import shlex
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from sketch2colab.datasets.errors import ConfigError
+from sketch2colab.datasets.errors import ConfigError, S2CError
 
 # Table S5 / S7 rows made by sampling the trained student differently (`s2c sample --set`).
 # A value of None: no sampling-time switch for it in this toolkit's sampler yet (listed as not run).
@@ -75,7 +76,8 @@ class ExperimentOptions:
         source: its format (core4d | interhuman).
         clips: sequences the built-in generator writes.
         overrides: ``--set`` overrides passed to every training command.
-        teacher_sampler, teacher_steps: how the teacher samples (DDPM-1000 as in the paper).
+        teacher_sampler, teacher_steps: how the teacher samples (DDPM, all its steps, as in the paper;
+            teacher_steps are the DDIM steps).
         student_steps: Heun steps of the student (30 as in the paper).
         samples_per_clip: generations per test storyboard.
         split: the split sampled and evaluated.
@@ -92,7 +94,7 @@ class ExperimentOptions:
     clips: int = 24
     overrides: tuple[str, ...] = ()
     teacher_sampler: str = "ddpm"
-    teacher_steps: int = 1000
+    teacher_steps: int = 50
     student_steps: int = 30
     samples_per_clip: int = 1
     split: str = "test"
@@ -127,7 +129,7 @@ class Step:
 @dataclass(frozen=True)
 class Row:
     """A generated row: its table name, generated folder, evaluation folder, seed (None: seed-free),
-    the run it samples (or the VQ-VAE run), sampler and steps, and the training steps it depends on."""
+    the run it samples (or the VQ-VAE run), sampler and steps."""
 
     name: str
     key: str
@@ -137,7 +139,6 @@ class Row:
     run: Path
     sampler: str
     steps: int
-    trained_by: tuple[str, ...] = ()
 
 
 def _layout(opts: ExperimentOptions) -> dict[str, Path]:
@@ -193,7 +194,7 @@ def data_steps(opts: ExperimentOptions, frames: int) -> list[Step]:
     if not opts.raw:
         steps.append(Step("synth", "synth", "generate the built-in dataset", p["raw"].parent,
                           ["synth", "--out", str(p["raw"].parent), "--clips", str(opts.clips), "--format", opts.source],
-                          done=lambda: (p["raw"] / ".complete").is_file() or any(p["raw"].glob("*"))))
+                          done=lambda: p["raw"].is_dir() and any(p["raw"].iterdir())))
     steps += [
         Step("ingest", "ingest", f"ingest the {opts.source} folder into motion shards", p["motion"],
              ["ingest", "--source", opts.source, "--root", str(p["raw"]), "--out", str(p["motion"]),
@@ -222,8 +223,8 @@ def training_steps(opts: ExperimentOptions) -> list[Step]:
 
         def train(stage: str, out_dir: Path, what: str, extra: Sequence[str] = ()) -> Step:
             sets = seeded + [f"{stage}.{f}" for f in frozen] + list(extra)
-            return Step(f"train {stage} (seed {seed})" if out_dir.name == stage else f"train {out_dir.name}",
-                        stage, what, out_dir, _train_argv(opts, stage, out_dir, sets))
+            return Step(f"train {out_dir.name} (seed {seed})", stage, what, out_dir,
+                        _train_argv(opts, stage, out_dir, sets))
 
         student_sets = [f"student.teacher_checkpoint={runs / TEACHER}", f"student.ctmc_checkpoint={runs / 'ctmc'}",
                         f"student.surrogate_checkpoint={runs / 'surrogate'}"]
@@ -245,23 +246,26 @@ def training_steps(opts: ExperimentOptions) -> list[Step]:
 
 def generated_rows(opts: ExperimentOptions) -> list[Row]:
     """The generated rows in table order: VQ-VAE reconstruction, then per seed teacher, student, ablations."""
+    from sketch2colab.pipelines.training.experiment import load_experiment
+
     p = _layout(opts)
-    teacher = f"{opts.teacher_sampler.upper()}-{opts.teacher_steps if opts.teacher_sampler == 'ddim' else 1000}"
+    ddpm = load_experiment(opts.config, opts.overrides).teacher.diffusion.num_steps  # DDPM runs every step
+    teacher_steps = opts.teacher_steps if opts.teacher_sampler == "ddim" else ddpm
+    teacher = f"{opts.teacher_sampler.upper()}-{teacher_steps}"
     rows = [Row("VQ-VAE reconstruction", RECON, p["generated"] / RECON, p["eval"] / RECON, None,
-                p["runs"] / "vqvae", "vqvae", 0, ("vqvae",))]
+                p["runs"] / "vqvae", "vqvae", 0)]
     for seed in range(opts.seeds):
         runs, gen, ev = p["runs"] / f"seed-{seed}", p["generated"] / f"seed-{seed}", p["eval"] / f"seed-{seed}"
         rows.append(Row(f"COLLAGE teacher ({teacher})", TEACHER, gen / TEACHER, ev / TEACHER, seed, runs / TEACHER,
-                        opts.teacher_sampler, opts.teacher_steps if opts.teacher_sampler == "ddim" else 1000,
-                        ("teacher",)))
+                        opts.teacher_sampler, teacher_steps))
         full = f"Sketch2Colab student (Heun-{opts.student_steps}, guided)"
         rows.append(Row(full, STUDENT, gen / STUDENT, ev / STUDENT, seed, runs / STUDENT, "heun",
-                        opts.student_steps, ("student",)))
+                        opts.student_steps))
         for name in [*sampling_rows(opts), *retrain_rows(opts)]:
             slug = f"student-{_slug(name)}"
             run = runs / slug if name in retrain_rows(opts) else runs / STUDENT
             rows.append(Row(f"Sketch2Colab {name}", slug, gen / slug, ev / slug, seed, run, "heun",
-                            opts.student_steps, ("student",)))
+                            opts.student_steps))
     return rows
 
 
@@ -323,9 +327,8 @@ def _run_step(step: Step, log: Path) -> int:
     log.parent.mkdir(parents=True, exist_ok=True)
     with log.open("a") as handle, contextlib.redirect_stdout(handle), contextlib.redirect_stderr(handle):
         if step.argv is not None:
-            print(f"$ s2c {' '.join(step.argv)}", flush=True)
+            print(f"$ s2c {shlex.join(step.argv)}", flush=True)
             return s2c(step.argv)
-        from sketch2colab.datasets.errors import S2CError
         try:
             step.call()
         except S2CError as err:

@@ -16,7 +16,7 @@ from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.datasets.shard_folder import list_shards
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS
-from sketch2colab.pipelines.experiment_report import summarize
+from sketch2colab.pipelines.experiment_report import S5_ROWS, S7_ROWS, summarize
 from sketch2colab.pipelines.experiment_stage import (RETRAIN_ABLATIONS, SAMPLING_ABLATIONS, ExperimentOptions,
                                                      build_plan)
 from sketch2colab.pipelines.sample_stage import SAMPLING_TABLE
@@ -76,7 +76,7 @@ def test_experiment_writes_every_table_and_column(experiment):
     for row in rows:  # every column filled: a number, never "–"
         assert all(re.fullmatch(r"-?\d+(\.\d+)?", cell) for cell in row[1:]), row
     variants = [r[0] for r in _table(report, "Table S5")[1:]]
-    assert variants == ["(full) (Heun-2, guided)", *SAMPLING_ABLATIONS]
+    assert variants == ["(full) (Heun-2, guided)", "w/o energy", "w/o COLLAGE grounding"]  # π-gate: Table S7
     s6 = _table(report, "Table S6")
     assert s6[0][1:4] == ["Sampler steps", "Inf. time (s / clip, this machine)",
                           "Train time (s wall / s CPU, this machine)"]
@@ -123,6 +123,8 @@ def test_sampling_ablations_are_recorded_in_the_generated_folders(experiment):
     for sets in (*(s for s in SAMPLING_ABLATIONS.values() if s), *RETRAIN_ABLATIONS.values()):
         assert all("=" in item for item in sets)
     assert all(item.startswith(SAMPLING_TABLE + ".") for s in SAMPLING_ABLATIONS.values() if s for item in s)
+    known = {*SAMPLING_ABLATIONS, *RETRAIN_ABLATIONS}
+    assert set(S5_ROWS) <= known and {n for n in S7_ROWS.values() if n} <= known  # the tables name real rows
 
 
 def test_experiment_rerun_resumes_without_redoing_work(experiment, capsys):
@@ -165,3 +167,38 @@ def test_experiment_bad_options_exit_2(tmp_path, capsys):
         assert main(["experiment", "--out", str(tmp_path / "e"), *extra]) == 2
         err = capsys.readouterr().err.strip()
         assert message in err and "\n" not in err
+
+
+def test_all_ablations_retrain_the_student_and_the_ctmc_where_they_say(tmp_path):
+    plan = build_plan(ExperimentOptions(config="tiny", out=tmp_path, seeds=2, ablations="all"))
+    names = [s.name for s in plan]
+    assert names[:3] == ["synth", "ingest", "storyboard"]
+    for seed in (0, 1):
+        for stage in ("teacher", "ctmc", "surrogate", "student"):
+            assert f"train {stage} (seed {seed})" in names
+    students = [s for s in plan if s.stage == "student" and s.name.startswith("train student-")]
+    assert len(students) == 2 * len(RETRAIN_ABLATIONS)
+    no_ctmc = next(s for s in students if s.name == "train student-no-ctmc (seed 0)")
+    sets = [no_ctmc.argv[i + 1] for i, a in enumerate(no_ctmc.argv) if a == "--set"]
+    assert sets[-2:] == ["student.model.num_phases=1", f"student.train.out_dir={no_ctmc.out}"]
+    assert sets.index("student.ctmc_checkpoint=") > max(i for i, x in enumerate(sets)
+                                                         if x.startswith("student.ctmc_checkpoint=/"))
+    s2 = next(s for s in students if s.name == "train student-s-2 (seed 0)")
+    ctmc_dir = tmp_path / "runs" / "seed-0" / "ctmc-s-2"
+    assert f"student.ctmc_checkpoint={ctmc_dir}" in s2.argv
+    ctmc = next(s for s in plan if s.out == ctmc_dir)
+    assert "ctmc.model.num_states=2" in ctmc.argv and ctmc.argv[1] == "ctmc"
+    rows = [s for s in plan if s.stage == "evaluate"]
+    assert len(rows) == 1 + 2 * (2 + len(SAMPLING_ABLATIONS) + len(RETRAIN_ABLATIONS))
+
+
+@pytest.mark.slow
+def test_experiment_with_every_ablation_fills_tables_s5_and_s7(training_chain, tmp_path):
+    raw = training_chain["motion"].parent / "raw" / "core4d"
+    assert main(experiment_argv(tmp_path, raw, "--ablations", "all")) == 0
+    report = (tmp_path / "report.md").read_text()
+    variants = [r[0] for r in _table(report, "Table S5")[1:]]
+    assert variants == ["(full) (Heun-2, guided)", *S5_ROWS]
+    assert [r[0] for r in _table(report, "Table S7")[1:]] == ["No CTMC", "3 (A/C/H)", "3 (A/C/H) w/o π-gate",
+                                                              "2", "4", "5"]
+    assert "Rows not run" not in report
