@@ -7,7 +7,7 @@ as given to ``--out``, the config by its bundled name, ``--resume`` on training 
     synth (CORE4D + InterHuman formats) -> ingest both -> storyboard (CORE4D clips)
       -> render one strip -> train vqvae -> align -> teacher -> ctmc -> surrogate -> student
       -> evaluator (a few steps each) -> sample the test split with the student
-      -> evaluate -> render one generated clip (gif) next to its reference and storyboard
+      -> evaluate -> render one generated clip (gif) next to its reference and its storyboard strip
 
 and ends by printing the evaluation's table (``report/report.md``).
 
@@ -117,9 +117,12 @@ def _generation_plan(args: argparse.Namespace, out: Path) -> list[tuple[str, lis
         ("evaluate the generated motion (the paper's columns, ground truth for reference)",
          ["evaluate", "--generated", str(gen), "--reference", str(motion), "--storyboard", str(sb), "--out",
           str(out / "report"), "--split", "test", "--evaluator", str(runs / "evaluator"), "--label", label]),
-        ("render one generated clip next to its reference and storyboard",
+        ("render one generated clip next to its reference, under its storyboard's strokes",
          lambda: ["render", "--motion", str(gen), "--clip", _first_clip(sb, "test"), "--reference", str(motion),
                   "--storyboard", str(sb), "--out", str(out / "clip.gif"), "--panel-size", "160"]),
+        ("render that clip's storyboard strip (what the student was given)",
+         lambda: ["render", "--storyboard", str(sb), "--clip", _first_clip(sb, "test"), "--out",
+                  str(out / "clip_strip.png"), "--panel-size", "160"]),
     ]
 
 
@@ -171,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
                        ("runs", "checkpoints, metrics.csv and resolved configs of every training stage"),
                        ("generated", "the student's motion for the test storyboards (generated motion shards)"),
                        ("report", "metrics.json, metrics.csv, report.md of the evaluation"),
-                       ("clip.gif", "one generated clip next to its reference and storyboard")):
+                       ("clip.gif", "one generated clip next to its reference"),
+                       ("clip_strip.png", "the storyboard strip that clip was generated from")):
         print(f"  {out / name}: {what}")
     for stage in ("vqvae", "align", *DEFAULT_STEPS):
         print(f"  {stage} val figures: {json.dumps(final_val_metrics(out / 'runs' / stage))}")

@@ -60,6 +60,7 @@ def test_demo_runs_every_stage(demo, capsys):
     assert np.isfinite(metrics["Sketch2Colab student (Heun-2)"]["fid"])  # the evaluator's columns are filled
     from PIL import Image
     assert Image.open(out / "clip.gif").n_frames == generated[0].num_frames
+    assert (out / "clip_strip.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_demo_ends_with_the_report_table(demo):
@@ -89,7 +90,7 @@ def test_demo_prints_commands_a_user_can_paste(demo, capsys):
     out, _, _, printed = demo
     commands = [shlex.split(line[2:]) for line in printed.splitlines() if line.startswith("$ s2c ")]
     assert [c[1] for c in commands] == ["synth", "ingest", "ingest", "storyboard", "render", *["train"] * 7,
-                                        "sample", "evaluate", "render"]
+                                        "sample", "evaluate", "render", "render"]
     for argv in commands:
         if "--config" in argv:
             assert argv[argv.index("--config") + 1] == "tiny"  # the bundled name, not a site-packages path
