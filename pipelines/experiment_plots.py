@@ -74,6 +74,9 @@ def plot_error_curves(groups: dict[str, list[Row]], refs: dict, split: str, path
         q25, q50, q75 = np.percentile(errors, [25, 50, 75], axis=0)
         ax.plot(t, q50, label=name)
         ax.fill_between(t, q25, q75, alpha=0.25)
+    low, high = ax.get_ylim()
+    if low > 0 and high / low > 100:  # a diverged row would flatten the others
+        ax.set_yscale("log")
     ax.set(xlabel="time in clip (s)", ylabel="joint position error (m)", title="Per-clip error: median, IQR")
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -139,23 +142,25 @@ def plot_contact_timing(groups: dict[str, list[Row]], refs: dict, split: str, bo
             got = _onset(made)
             if got is not None:
                 offsets.setdefault(name, []).append((got - start) / clip.fps)
-            window = np.full(2 * half + 1, np.nan)
-            lo, hi = max(0, start - half), min(len(made), start + half + 1)
-            window[lo - start + half:hi - start + half] = made[lo:hi]
-            curves.setdefault(name, []).append(window)
+            for key, contact in ((name, made), ("reference", truth)):
+                window = np.full(2 * half + 1, np.nan)
+                lo, hi = max(0, start - half), min(len(contact), start + half + 1)
+                window[lo - start + half:hi - start + half] = contact[lo:hi]
+                curves.setdefault(key, []).append(window)
     if not curves:
         return ["Contact-transition timing: not drawn — no reference test clip enters contact."]
     plt = _pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(8, 3.2))
     for name, windows in curves.items():
         share = np.nanmean(np.stack(windows), axis=0)
-        right.plot(np.linspace(-WINDOW_S, WINDOW_S, len(share)), share, label=name)
+        right.plot(np.linspace(-WINDOW_S, WINDOW_S, len(share)), share, label=name,
+                   **({"color": "k", "ls": "--"} if name == "reference" else {}))
     right.axvspan(0, WINDOW_S, color="0.85", zorder=0)
     right.set(xlabel="time from the reference's contact onset (s)", ylabel="share of clips in contact")
     right.legend(fontsize=6)
     names = list(offsets)
     if names:
-        left.boxplot([offsets[n] for n in names], vert=False)
+        left.boxplot([offsets[n] for n in names], orientation="horizontal")
         left.set_yticks(range(1, len(names) + 1), [n[:28] for n in names], fontsize=6)
     left.axvline(0, color="k", lw=0.8)
     left.set(xlabel="onset offset, generated − reference (s)")

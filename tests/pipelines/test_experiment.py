@@ -202,3 +202,24 @@ def test_experiment_with_every_ablation_fills_tables_s5_and_s7(training_chain, t
     assert [r[0] for r in _table(report, "Table S7")[1:]] == ["No CTMC", "3 (A/C/H)", "3 (A/C/H) w/o π-gate",
                                                               "2", "4", "5"]
     assert "Rows not run" not in report
+
+
+def test_plots_draw_the_reliability_diagram_when_occupancies_are_recorded(training_chain, tmp_path):
+    from sketch2colab.datasets.generated_shards import GenerationRecord, generated_clip_id, write_generated_shard
+    from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, FolderInfo, shard_path, write_info
+    from sketch2colab.pipelines.experiment_plots import write_plots
+    from sketch2colab.pipelines.experiment_stage import Row
+
+    clips = list(load_motion_folder(training_chain["motion"], "val"))
+    folder = tmp_path / "gen"
+    write_info(folder, FolderInfo(kind="generated", format_version=FORMAT_VERSIONS["generated"], stage="sample",
+                                  code_version="0"))
+    occupancy = np.tile(np.array([0.2, 0.5, 0.3], np.float32), (clips[0].num_frames // 4, 1))
+    copies = [c.replace(clip_id=generated_clip_id(c.clip_id, 0)) for c in clips]
+    records = [GenerationRecord(g.clip_id, c.clip_id, 0, 1, "heun", 2, 1.6, 0.1, occupancy) for g, c in zip(copies, clips)]
+    write_generated_shard(shard_path(folder, "val", 0), copies, records)
+    row = Row("copy", "student", folder, tmp_path / "eval", 0, tmp_path, "heun", 2)
+    lines = write_plots([row], training_chain["motion"], "val", tmp_path / "report")
+    assert any(line.startswith("![reliability diagram](plots/reliability.png)") for line in lines)
+    assert (tmp_path / "report" / "plots" / "reliability.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "report" / "plots" / "error_curves.png").is_file()
