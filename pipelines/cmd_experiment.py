@@ -9,8 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-STAGES_HELP = ("synth, ingest, storyboard, vqvae, align, evaluator, teacher, ctmc, surrogate, student, sample, "
-               "evaluate, report")
+from sketch2colab.pipelines.experiment_stage import STAGE_KEYS  # stdlib-only module: start-up stays fast
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ablations", choices=("none", "sampling", "all"), default="none",
                    help="sampling: Table S5/S7 rows that only change the sampler; all: also those that retrain")
     p.add_argument("--stages", nargs="+", default=[], metavar="STAGE",
-                   help=f"run only these steps (their inputs must exist): {STAGES_HELP}")
+                   help=f"run only these steps (their inputs must exist): {', '.join(STAGE_KEYS)}")
     p.add_argument("--raw", default="", metavar="RAW_DIR", help="raw dataset root (default: the built-in data)")
     p.add_argument("--source", choices=("core4d", "interhuman"), default="core4d", help="raw format (default core4d)")
     p.add_argument("--clips", type=int, default=24, help="built-in sequences to generate (default 24)")
