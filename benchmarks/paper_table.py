@@ -18,7 +18,9 @@ DDPM-1000 on every test clip) and evaluation, which are not capped. The script p
 and CPU seconds it took (``time.process_time``: the machine may be shared).
 
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/paper_table.py [--minutes 60] [--clock cpu|wall] [--seeds 1]
-[--clips 48] [--out DIR] [--set KEY=VALUE ...]``; re-running with the same ``--out`` resumes.
+[--clips 48] [--out DIR] [--set KEY=VALUE ...] [--report-only]``. Re-running with the same ``--out`` resumes,
+but a stage its budget stopped before its ``steps`` trains for another budget (the harness's
+``--resume`` continues to ``steps``); ``--report-only`` reprints an existing run's table and checks.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ from pathlib import Path  # noqa: E402
 BUDGET_SHARES = {"vqvae": 0.20, "align": 0.04, "evaluator": 0.04, "teacher": 0.24, "ctmc": 0.03,
                  "surrogate": 0.03, "student": 0.22}
 SEEDED = ("teacher", "ctmc", "surrogate", "student")
-TEACHER_ROW, STUDENT_KEY, NO_ENERGY = "COLLAGE teacher (DDPM-1000)", "student", "Sketch2Colab w/o energy"
+TEACHER_ROW, RECON_ROW, NO_ENERGY = "COLLAGE teacher (DDPM-1000)", "VQ-VAE reconstruction", "Sketch2Colab w/o energy"
+DIVERGED = 100.0  # a baseline this many times the VQ-VAE ceiling has diverged
 
 
 def budget_overrides(minutes: float, seeds: int, clock: str = "cpu") -> list[str]:
@@ -66,11 +69,17 @@ def check_lines(summary: dict) -> list[str]:
         verdict = "meets" if drop >= 0.30 else "misses"
         lines.append(f"check 1, {label}: student {s:.4f} vs teacher {t:.4f} (baseline): ratio {s / t:.3f}, "
                      f"{100 * drop:.1f} % lower -> {verdict} the >= 30 % target")
+        ceiling = _mean(summary[RECON_ROW][key])
+        if t > DIVERGED * ceiling:
+            lines.append(f"  but the teacher's {label} is {t / ceiling:.3g} x the VQ-VAE reconstruction's ({ceiling:.4f}): "
+                         f"its samples diverged, so this comparison says nothing about guidance")
     if NO_ENERGY not in summary:
         return lines + ["check 2: the w/o energy row was not run"]
     for key, label in (("anchor_err", "Anchor-Err"), ("penetration", "Penetration")):
         a, f = _mean(summary[NO_ENERGY][key]), _mean(summary[student][key])
         verdict = "worse, as the target" if a > f else "not worse: the target does not hold"
+        if a == f:
+            verdict += " (identical rows: eta_raw = 0 changed nothing in this sampler)"
         ratio = f"ratio {a / f:.3f}" if f else "full row 0"
         lines.append(f"check 2, {label}: w/o energy {a:.5f} vs full {f:.5f} (baseline): {ratio} -> {verdict}")
     return lines
@@ -84,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clips", type=int, default=48, help="built-in sequences (default 48)")
     parser.add_argument("--out", default="", help="experiment folder (default: a temporary one)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--report-only", action="store_true",
+                        help="only rewrite and print the report of an existing --out (no training, no sampling)")
     args = parser.parse_args(argv)
 
     from sketch2colab.pipelines.cli import main as s2c
@@ -93,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
                str(args.clips), "--ablations", "sampling"]
     for item in budget_overrides(args.minutes, args.seeds, args.clock) + args.overrides:
         command += ["--set", item]
+    if args.report_only:
+        command += ["--stages", "report"]
     print(f"budget {args.minutes:g} {args.clock} min of training; threads {os.environ['OMP_NUM_THREADS']}\n$ s2c {' '.join(command)}",
           flush=True)
     wall, cpu = time.perf_counter(), time.process_time()
