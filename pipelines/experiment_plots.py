@@ -74,8 +74,8 @@ def plot_error_curves(groups: dict[str, list[Row]], refs: dict, split: str, path
         q25, q50, q75 = np.percentile(errors, [25, 50, 75], axis=0)
         ax.plot(t, q50, label=name)
         ax.fill_between(t, q25, q75, alpha=0.25)
-    low, high = ax.get_ylim()
-    if low > 0 and high / low > 100:  # a diverged row would flatten the others
+    medians = np.concatenate([line.get_ydata() for line in ax.get_lines()])
+    if medians.min() > 0 and medians.max() / medians.min() > 10:  # one far-off row would flatten the others
         ax.set_yscale("log")
     ax.set(xlabel="time in clip (s)", ylabel="joint position error (m)", title="Per-clip error: median, IQR")
     ax.legend(fontsize=7)
