@@ -38,12 +38,13 @@ from typing import Callable, Sequence
 
 from sketch2colab.datasets.errors import ConfigError, S2CError
 
-# Table S5 / S7 rows made by sampling the trained student differently (`s2c sample --set`).
+# Table S5 / S7 rows made by sampling the trained student differently (`s2c sample --set`, keys
+# of the run's [student.sampling] table).
 # A value of None: no sampling-time switch for it in this toolkit's sampler yet (listed as not run).
 SAMPLING_ABLATIONS: dict[str, tuple[str, ...] | None] = {
-    "w/o energy": ("student.sampling.guidance.eta_raw=0",),
-    "w/o π-gate": ("student.sampling.guidance.contact_gate=false",),
-    "w/o COLLAGE grounding": ("student.sampling.guidance.eta_lat=0",),
+    "w/o energy": ("guidance.eta_raw=0",),
+    "w/o π-gate": ("guidance.contact_gate=false",),
+    "w/o COLLAGE grounding": ("guidance.eta_lat=0",),
 }
 # Table S5 / S7 rows that retrain the student (`s2c train student --set`), and Table S7's
 # CTMC granularities (which retrain the CTMC too: ``ctmc.`` keys go to its training).

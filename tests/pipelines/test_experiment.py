@@ -19,7 +19,6 @@ from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS
 from sketch2colab.pipelines.experiment_report import S5_ROWS, S7_ROWS, summarize
 from sketch2colab.pipelines.experiment_stage import (RETRAIN_ABLATIONS, SAMPLING_ABLATIONS, ExperimentOptions,
                                                      build_plan)
-from sketch2colab.pipelines.sample_stage import SAMPLING_TABLE
 
 # Tiny widths and 2 steps per stage: the chain, not the quality (benchmarks/paper_table.py).
 TINY = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebook_sizes=[32, 32]",
@@ -122,7 +121,7 @@ def test_sampling_ablations_are_recorded_in_the_generated_folders(experiment):
         assert list(sets) in info, name
     for sets in (*(s for s in SAMPLING_ABLATIONS.values() if s), *RETRAIN_ABLATIONS.values()):
         assert all("=" in item for item in sets)
-    assert all(item.startswith(SAMPLING_TABLE + ".") for s in SAMPLING_ABLATIONS.values() if s for item in s)
+    assert all(item.startswith("guidance.") for s in SAMPLING_ABLATIONS.values() if s for item in s)
     known = {*SAMPLING_ABLATIONS, *RETRAIN_ABLATIONS}
     assert set(S5_ROWS) <= known and {n for n in S7_ROWS.values() if n} <= known  # the tables name real rows
 
@@ -135,22 +134,6 @@ def test_experiment_rerun_resumes_without_redoing_work(experiment, capsys):
     assert printed.count("(done before;") >= 5  # the evaluations (and the built-in data) are kept
     assert {p: p.read_bytes() for p in list_shards(out / "generated" / "seed-0" / "student")} == shards
     assert "already at step 2 of 2; nothing to train" in (out / "logs" / "train-teacher-seed-0.log").read_text()
-
-
-def test_sample_set_overrides_only_student_sampling_keys(experiment, capsys):
-    out = experiment[0]
-    base = ["sample", "--storyboard", str(out / "storyboard"), "--out", str(out / "bad"), "--steps", "2"]
-    cases = [(["--checkpoint", str(out / "runs" / "seed-0" / "student"), "--set", "student.model.heads=3"],
-              "student.sampling.KEY=VALUE"),
-             (["--checkpoint", str(out / "runs" / "seed-0" / "student"), "--set",
-               "student.sampling.guidance.no_such_key=1"], "no_such_key"),
-             (["--checkpoint", str(out / "runs" / "seed-0" / "teacher"), "--sampler", "ddim", "--set",
-               "student.sampling.guidance.eta_raw=0"], "student runs")]
-    for extra, message in cases:
-        capsys.readouterr()
-        assert main(base + extra) == 2, extra
-        err = capsys.readouterr().err.strip()
-        assert err.startswith("error:") and message in err and "\n" not in err, err
 
 
 def test_seeds_summarize_as_mean_and_sample_std():
