@@ -12,6 +12,12 @@ k-means init and dead-code replacement, so the harness seeds and restores it); t
 order depends only on (seed, epoch) (:class:`~.data.ResumableSampler`), so the continued
 steps see the same batches and produce the same losses as an uninterrupted run.
 
+Training-only parts. A model may hold a submodule named :data:`TRAINING_ONLY` (the student's
+phase 2 keeps V_ψ, the jointly trained CTMC and the S45 gate weights there): it is optimised,
+averaged and resumed like the rest, but its weights go to ``training_only.safetensors`` /
+``training_only_ema.safetensors`` beside the model's, so ``model.safetensors`` and
+``ema.safetensors`` hold exactly what inference loads (a plain model of the stage's class).
+
 Layout of ``out_dir``::
 
     metrics.csv                       step, split, name, value (one row per scalar; splits
@@ -20,7 +26,8 @@ Layout of ``out_dir``::
                                       every invocation: --resume continues the count)
     events/                           TensorBoard events (when tensorboard is installed)
     checkpoints/step-000100/          model.safetensors, ema.safetensors, state.pt,
-                                      config.json (+ whatever the stage adds)
+                                      config.json (+ training_only*.safetensors, + whatever
+                                      the stage adds)
     latest.json                       {"step": 100, "checkpoint": "checkpoints/step-000100"}
 """
 
@@ -53,6 +60,7 @@ from sketch2colab.pipelines.training.data import MotionWindowDataset, ResumableS
 
 LATEST = "latest.json"
 LR_SCHEDULES = ("constant", "cosine")
+TRAINING_ONLY = "training_only"  # submodule name of parts trained with a model but not used at inference
 
 
 @dataclass(frozen=True)
@@ -161,6 +169,25 @@ def _state_dict(module: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().contiguous().clone().cpu() for k, v in module.state_dict().items()}
 
 
+def _save_weights(module: nn.Module, folder: Path, name: str) -> None:
+    """``name``.safetensors (inference weights) and, when the module has :data:`TRAINING_ONLY`
+    parts, ``training_only[_ema].safetensors`` with those."""
+    state, prefix = _state_dict(module), TRAINING_ONLY + "."
+    save_file({k: v for k, v in state.items() if not k.startswith(prefix)}, str(folder / f"{name}.safetensors"))
+    extra = {k: v for k, v in state.items() if k.startswith(prefix)}
+    if extra:
+        save_file(extra, str(folder / (TRAINING_ONLY + ("_ema" if name == "ema" else "") + ".safetensors")))
+
+
+def _load_weights(module: nn.Module, folder: Path, name: str, device: torch.device) -> None:
+    """Inverse of :func:`_save_weights` (strict: every key of the module must be there)."""
+    state = load_file(str(folder / f"{name}.safetensors"), device=str(device))
+    extra = folder / (TRAINING_ONLY + ("_ema" if name == "ema" else "") + ".safetensors")
+    if extra.is_file():
+        state.update(load_file(str(extra), device=str(device)))
+    module.load_state_dict(state)
+
+
 def _rng_state(device: torch.device) -> dict[str, torch.Tensor]:
     state = {"cpu": torch.get_rng_state()}
     if device.type == "cuda":
@@ -178,9 +205,9 @@ def save_training_state(folder: Path, stage: Stage, model: nn.Module, ema: Model
     """
     tmp = folder.with_name(folder.name + ".tmp")
     tmp.mkdir(parents=True, exist_ok=True)
-    save_file(_state_dict(model), str(tmp / "model.safetensors"))
+    _save_weights(model, tmp, "model")
     if ema is not None:
-        save_file(_state_dict(ema.module), str(tmp / "ema.safetensors"))
+        _save_weights(ema.module, tmp, "ema")
     torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": step,
                 "ema_updates": ema.updates if ema else 0, "rng": _rng_state(device),
                 "elapsed_s": float(elapsed_s)}, tmp / "state.pt")
@@ -209,10 +236,10 @@ def load_training_state(folder: Path, model: nn.Module, ema: ModelEMA | None,
         (its step, the seconds of training it records; 0 for checkpoints older than that field).
     """
     try:
-        model.load_state_dict(load_file(str(folder / "model.safetensors"), device=str(device)))
+        _load_weights(model, folder, "model", device)
         state = torch.load(folder / "state.pt", map_location="cpu", weights_only=True)
         if ema is not None:
-            ema.module.load_state_dict(load_file(str(folder / "ema.safetensors"), device=str(device)))
+            _load_weights(ema.module, folder, "ema", device)
             ema.updates = int(state["ema_updates"])
     except (OSError, RuntimeError, KeyError) as err:
         raise InputFormatError(f"{folder}: unreadable checkpoint ({err}); delete it to start over") from None
