@@ -27,6 +27,12 @@ from sketch2colab.models.teacher import Decode, DiffusionTeacher, masked_mse
 T_MIN = 1e-3  # training draws t ~ U(T_MIN, 1)
 
 
+def draw_path(z0: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The training draws of one RF path per clip: t ~ U(T_MIN, 1) (B,) and z_1 ~ N(0, I) like z_0 (S3)."""
+    t = (T_MIN + (1.0 - T_MIN) * torch.rand(z0.shape[0], generator=generator)).to(z0.device)
+    return t, torch.randn(z0.shape, generator=generator).to(z0.device)
+
+
 def mix_phases(fields: torch.Tensor, pi: torch.Tensor | None) -> torch.Tensor:
     """Eq. (S44): (B, S, T, V, d) sub-fields mixed by π (B, T, S) per latent step -> (B, T, V, d).
 
@@ -69,7 +75,8 @@ class FlowStudent(nn.Module):
     def phase1_loss(self, z0: torch.Tensor, cond: Conditions, entity_mask: torch.Tensor, decode: Decode,
                     teacher: DiffusionTeacher, time_map: TimeMap, lambda_distill: float = 0.5,
                     scale_by_dtau_dt: bool = False, pi: torch.Tensor | None = None,
-                    generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+                    generator: torch.Generator | None = None, path: tuple[torch.Tensor, torch.Tensor] | None = None
+                    ) -> tuple[torch.Tensor, dict]:
         """L_RF + λ_dist L_distill (S6, S10) with CFG dropout and self-conditioned distances.
 
         Args:
@@ -79,6 +86,8 @@ class FlowStudent(nn.Module):
             time_map: T(t) of S8.
             pi: optional (B, T, S) occupancy mixing the sub-fields (S44).
             generator: optional torch generator (tests).
+            path: optional (t (B,), z_1 (B, T, V, d)) drawn by the caller (:func:`draw_path`), when
+                something else depends on them (the CTMC rollout that gives π); drawn here if None.
 
         Returns:
             the loss and a dict of its parts (floats) plus the draws ``t`` and ``z_t`` (tensors)
@@ -86,9 +95,10 @@ class FlowStudent(nn.Module):
         """
         b, device = z0.shape[0], z0.device
         rand = lambda *s: torch.rand(*s, generator=generator).to(device)  # noqa: E731
+        t, z1 = path if path is not None else (None, None)
         cond = cond.dropped(rand(b) >= self.cfg.cond_dropout)
-        t = T_MIN + (1.0 - T_MIN) * rand(b)
-        z1 = torch.randn(z0.shape, generator=generator).to(device)
+        if path is None:
+            t, z1 = draw_path(z0, generator)
         keep = entity_mask[:, None, :, None].to(z0.dtype)
         zt = interpolate(z0, z1, t) * keep
         distances = None
