@@ -13,7 +13,7 @@ import os
 
 # The stage names, listed here so that building the CLI parser does not import the training
 # code (torch models, vector-quantize-pytorch: seconds); tests check it equals experiment.STAGES.
-STAGE_NAMES = ("align", "ctmc", "evaluator", "student", "surrogate", "teacher", "vqvae")
+STAGE_NAMES = ("align", "ctmc", "evaluator", "sketch2anim-int", "student", "surrogate", "teacher", "vqvae")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     metrics = run_stage(args.stage, config, args.device, args.resume)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only rank 0 reports
         return 0
-    out_dir = getattr(config, args.stage).train.out_dir
+    out_dir = config.stage(args.stage).train.out_dir
     print(STAGES[args.stage].describe(metrics))
     print(json.dumps({k: round(v, 4) for k, v in metrics.items()}))
     print(f"wrote {out_dir} (val figures per evaluation in {out_dir}/metrics.csv)")

@@ -218,7 +218,10 @@ class StudentGenerator(RunGenerator):
         return self._decoded(z, mask), occupancy
 
 
-GENERATORS = {"teacher": TeacherGenerator, "student": StudentGenerator}
+# The S4.6 baselines subclass the generators above, so their module is imported after them.
+from sketch2colab.pipelines.baseline_generators import Sketch2AnimGenerator  # noqa: E402
+
+GENERATORS = {"teacher": TeacherGenerator, "student": StudentGenerator, "sketch2anim-int": Sketch2AnimGenerator}
 
 
 def load_generator(run_dir: str | Path, device: torch.device | str = "cpu", overrides: Sequence[str] = ()) -> RunGenerator:

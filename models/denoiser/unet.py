@@ -21,7 +21,7 @@ Conditioning (``routes``):
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, NamedTuple, Sequence
 
 import torch
 from torch import nn
@@ -53,6 +53,17 @@ class Level(nn.Module):
 
 
 Injection = Callable[[int, int], torch.Tensor]
+
+
+class ControlResiduals(NamedTuple):
+    """What a model outside the U-Net adds to it (Sketch2Anim-INT's adapter and ControlNet,
+    ``models/baselines/sketch2anim.py``): ``inject(level, length)`` at the start of each encoder
+    level (as the routes do), and ControlNet residuals added to each skip (B, T_ℓ, V, C_ℓ) and to
+    the bottleneck. Any part may be None."""
+
+    inject: Injection | None = None
+    skips: Sequence[torch.Tensor] | None = None
+    mid: torch.Tensor | None = None
 
 
 def _pooled(x: torch.Tensor | None, length: int) -> torch.Tensor | None:
@@ -139,9 +150,10 @@ class LatentUNet(nn.Module):
             self.control_out = nn.ModuleDict({y: proj_like(w) for y in ("kf", "tr", "o")})
 
     def forward(self, z: torch.Tensor, time: torch.Tensor, cond: Conditions | None, entity_mask: torch.Tensor,
-                distances: torch.Tensor | None = None) -> torch.Tensor:
+                distances: torch.Tensor | None = None, control: ControlResiduals | None = None) -> torch.Tensor:
         """z (B, T, V, d), time (B,), cond or None (unconditional), entity_mask (B, V),
-        distances (B, T, V, V) metres or None -> (B, S, T, V, d), zero at absent slots."""
+        distances (B, T, V, V) metres or None, control: additions from outside (None: none)
+        -> (B, S, T, V, d), zero at absent slots."""
         t = z.shape[1]
         emb = self.time(time)
         routes = self.routes(cond, t) if cond is not None else None
@@ -151,9 +163,14 @@ class LatentUNet(nn.Module):
         h = h * entity_mask[:, None, :, None].to(h.dtype)
         bias = routes.tr_bias if routes is not None else None
         summed = routes.kf + routes.tr + routes.o if routes is not None and self.route_down is not None else None
-        skips, h = self.encoder(h, emb, entity_mask, distances, self._injection(summed, bias))
+        inject = _combined(self._injection(summed, bias), control.inject if control is not None else None)
+        skips, h = self.encoder(h, emb, entity_mask, distances, inject)
         if routes is not None and self.route_down is None:
             skips, h = self._add_controls(routes, cond.keep, z, emb, entity_mask, distances, skips, h)
+        if control is not None and control.skips is not None:
+            skips = [s + c for s, c in zip(skips, control.skips)]
+        if control is not None and control.mid is not None:
+            h = h + control.mid
         for index in range(len(self.dec_levels) - 1, -1, -1):
             skip = skips[index]
             h = self.merges[index](torch.cat([self.ups[index](h, skip.shape[1]), skip], -1))
@@ -192,6 +209,13 @@ class LatentUNet(nn.Module):
                 skips[index] = skips[index] + outs[index](c) * keep
             h = h + outs[-1](c_mid) * keep
         return skips, h
+
+
+def _combined(first: Injection | None, second: Injection | None) -> Injection | None:
+    """Both injections summed (either may be None)."""
+    if first is None or second is None:
+        return first if second is None else second
+    return lambda index, length: first(index, length) + second(index, length)
 
 
 def proj_like(widths: tuple[int, ...]) -> nn.ModuleList:

@@ -17,13 +17,15 @@ from sketch2colab.pipelines.training.harness import fit
 from sketch2colab.pipelines.training.stage_align import AlignStage, AlignStageConfig
 from sketch2colab.pipelines.training.stage_ctmc import CTMCStage, CTMCStageConfig
 from sketch2colab.pipelines.training.stage_evaluator import EvaluatorStage, EvaluatorStageConfig
+from sketch2colab.pipelines.training.stage_sketch2anim import Sketch2AnimStage, Sketch2AnimStageConfig
 from sketch2colab.pipelines.training.stage_student import StudentStage, StudentStageConfig
 from sketch2colab.pipelines.training.stage_surrogate import SurrogateStage, SurrogateStageConfig
 from sketch2colab.pipelines.training.stage_teacher import TeacherStage, TeacherStageConfig
 from sketch2colab.pipelines.training.stage_vqvae import VQVAEStage, VQVAEStageConfig
 
 STAGES = {"vqvae": VQVAEStage, "align": AlignStage, "teacher": TeacherStage, "student": StudentStage,
-          "ctmc": CTMCStage, "surrogate": SurrogateStage, "evaluator": EvaluatorStage}
+          "ctmc": CTMCStage, "surrogate": SurrogateStage, "evaluator": EvaluatorStage,
+          "sketch2anim-int": Sketch2AnimStage}
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,11 @@ class ExperimentConfig:
     ctmc: CTMCStageConfig = field(default_factory=CTMCStageConfig)
     surrogate: SurrogateStageConfig = field(default_factory=SurrogateStageConfig)
     evaluator: EvaluatorStageConfig = field(default_factory=EvaluatorStageConfig)
+    sketch2anim_int: Sketch2AnimStageConfig = field(default_factory=Sketch2AnimStageConfig)
+
+    def stage(self, name: str):
+        """The table of stage ``name`` (a CLI name: ``sketch2anim-int`` is ``[sketch2anim_int]``)."""
+        return getattr(self, name.replace("-", "_"))
 
 
 def load_experiment(path: str | Path | None, overrides: Sequence[str] = ()) -> ExperimentConfig:
@@ -47,5 +54,5 @@ def load_experiment(path: str | Path | None, overrides: Sequence[str] = ()) -> E
 
 def run_stage(name: str, config: ExperimentConfig, device: str = "cpu", resume: bool = False) -> dict[str, float]:
     """Build stage ``name`` from ``config`` and train it; returns the final val metrics."""
-    stage = STAGES[name](config.data, getattr(config, name))
+    stage = STAGES[name](config.data, config.stage(name))
     return fit(stage, device, resume)
