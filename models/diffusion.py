@@ -165,14 +165,20 @@ def ddpm_sample(eps_fn: EpsFn, z: torch.Tensor, schedule: VPSchedule, noise_fn: 
 
 @torch.no_grad()
 def ddim_sample(eps_fn: EpsFn, z: torch.Tensor, schedule: VPSchedule, steps: int,
-                callback: StepCallback | None = None) -> torch.Tensor:
+                callback: StepCallback | None = None, start: int | None = None) -> torch.Tensor:
     """Deterministic DDIM (η = 0; Song et al. 2021) on ``steps`` evenly spaced grid points.
 
     z_prev = √ᾱ_prev ẑ_0 + √(1 − ᾱ_prev) ε̂, with ẑ_0 = (z − √(1 − ᾱ) ε̂) / √ᾱ.
+
+    ``start`` (default T): the grid index z is at, for partial denoising from z_{start}
+    (SDEdit-style refinement of a noised clip: RetrievAdapt's tuner); ``steps`` <= ``start``.
     """
-    if not 1 <= steps <= schedule.num_steps:
-        raise ConfigError(f"DDIM steps must be in [1, {schedule.num_steps}], got {steps}")
-    grid = torch.linspace(schedule.num_steps, 0, steps + 1).round().long()
+    start = schedule.num_steps if start is None else start
+    if not 1 <= start <= schedule.num_steps:
+        raise ConfigError(f"DDIM start must be in [1, {schedule.num_steps}], got {start}")
+    if not 1 <= steps <= start:
+        raise ConfigError(f"DDIM steps must be in [1, {start}], got {steps}")
+    grid = torch.linspace(start, 0, steps + 1).round().long()
     ab = schedule.alpha_bar_grid
     for i, j in zip(grid[:-1].tolist(), grid[1:].tolist()):
         tau = _tau_batch(schedule.grid_tau(i), z)

@@ -13,7 +13,8 @@ import os
 
 # The stage names, listed here so that building the CLI parser does not import the training
 # code (torch models, vector-quantize-pytorch: seconds); tests check it equals experiment.STAGES.
-STAGE_NAMES = ("align", "ctmc", "evaluator", "sketch2anim-int", "student", "surrogate", "teacher", "vqvae")
+STAGE_NAMES = ("align", "ctmc", "evaluator", "retrieval-adapt", "sketch2anim-int", "student", "surrogate", "teacher",
+               "vqvae")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -219,9 +219,10 @@ class StudentGenerator(RunGenerator):
 
 
 # The S4.6 baselines subclass the generators above, so their module is imported after them.
-from sketch2colab.pipelines.baseline_generators import Sketch2AnimGenerator  # noqa: E402
+from sketch2colab.pipelines.baseline_generators import RetrievalAdaptGenerator, Sketch2AnimGenerator  # noqa: E402
 
-GENERATORS = {"teacher": TeacherGenerator, "student": StudentGenerator, "sketch2anim-int": Sketch2AnimGenerator}
+GENERATORS = {"teacher": TeacherGenerator, "student": StudentGenerator, "sketch2anim-int": Sketch2AnimGenerator,
+              "retrieval-adapt": RetrievalAdaptGenerator}
 
 
 def load_generator(run_dir: str | Path, device: torch.device | str = "cpu", overrides: Sequence[str] = ()) -> RunGenerator:

@@ -17,6 +17,7 @@ from sketch2colab.pipelines.training.harness import fit
 from sketch2colab.pipelines.training.stage_align import AlignStage, AlignStageConfig
 from sketch2colab.pipelines.training.stage_ctmc import CTMCStage, CTMCStageConfig
 from sketch2colab.pipelines.training.stage_evaluator import EvaluatorStage, EvaluatorStageConfig
+from sketch2colab.pipelines.training.stage_retrieval import RetrievalAdaptStage, RetrievalAdaptStageConfig
 from sketch2colab.pipelines.training.stage_sketch2anim import Sketch2AnimStage, Sketch2AnimStageConfig
 from sketch2colab.pipelines.training.stage_student import StudentStage, StudentStageConfig
 from sketch2colab.pipelines.training.stage_surrogate import SurrogateStage, SurrogateStageConfig
@@ -25,7 +26,7 @@ from sketch2colab.pipelines.training.stage_vqvae import VQVAEStage, VQVAEStageCo
 
 STAGES = {"vqvae": VQVAEStage, "align": AlignStage, "teacher": TeacherStage, "student": StudentStage,
           "ctmc": CTMCStage, "surrogate": SurrogateStage, "evaluator": EvaluatorStage,
-          "sketch2anim-int": Sketch2AnimStage}
+          "sketch2anim-int": Sketch2AnimStage, "retrieval-adapt": RetrievalAdaptStage}
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,7 @@ class ExperimentConfig:
     surrogate: SurrogateStageConfig = field(default_factory=SurrogateStageConfig)
     evaluator: EvaluatorStageConfig = field(default_factory=EvaluatorStageConfig)
     sketch2anim_int: Sketch2AnimStageConfig = field(default_factory=Sketch2AnimStageConfig)
+    retrieval_adapt: RetrievalAdaptStageConfig = field(default_factory=RetrievalAdaptStageConfig)
 
     def stage(self, name: str):
         """The table of stage ``name`` (a CLI name: ``sketch2anim-int`` is ``[sketch2anim_int]``)."""

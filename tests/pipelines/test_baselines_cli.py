@@ -41,7 +41,8 @@ def runs(training_chain, interhuman_chain, tmp_path_factory):
     boards = [str(training_chain["storyboard"]), str(interhuman_chain["storyboard"])]
     data = [f"data.motion_dirs={json.dumps(motion)}", f"data.storyboard_dirs={json.dumps(boards)}"]
     paths = {name: root / name for name in ("vqvae", "align", "teacher")}
-    frozen = [f"{stage}.{key}_checkpoint={paths[key]}" for stage in ("align", "teacher", "sketch2anim_int")
+    frozen = [f"{stage}.{key}_checkpoint={paths[key]}" for stage in ("align", "teacher", "sketch2anim_int",
+                                                                     "retrieval_adapt")
               for key in ("vqvae", "align") if not (stage == "align" and key == "align")]
     sets = data + SMALL + frozen + [f"{name}.train.out_dir={path}" for name, path in paths.items()]
     status = tuple(_train(name, sets) for name in paths)
@@ -112,3 +113,32 @@ def test_sketch2anim_int_samples_with_ddpm_1000(runs):
     out = runs["root"] / "gen-s2a-ddpm"
     assert _sample(run, runs["core4d"]["storyboard"], out, "--motion", str(runs["core4d"]["motion"])) == 0
     assert {(r.sampler, r.steps) for r in load_generation_records(out)} == {("ddpm", 1000)}
+
+
+RA = ["retrieval_adapt.model.encoder.width=32", "retrieval_adapt.model.encoder.layers=1",
+      "retrieval_adapt.model.encoder.heads=2", "retrieval_adapt.model.tuner.widths=[16, 24]",
+      "retrieval_adapt.model.tuner.time_dim=16", "retrieval_adapt.train.batch_size=8",
+      "retrieval_adapt.train.warmup_steps=2", "retrieval_adapt.train.steps=3"]
+
+
+def test_retrieval_adapt_trains_indexes_its_training_clips_and_samples(runs):
+    run = runs["root"] / "ra"
+    assert _train("retrieval-adapt", runs["sets"] + RA + [f"retrieval_adapt.train.out_dir={run}"]) == 0
+    folder = harness.latest_checkpoint(run)
+    info = json.loads((folder / "config.json").read_text())
+    assert info["stage"] == "retrieval-adapt" and info["baseline"]["tuner"]["steps"] == 5
+    ids = json.loads((folder / "index.json").read_text())["clip_ids"]
+    train = [c.clip_id for source in ("core4d", "interhuman") for c in load_motion_folder(runs[source]["motion"], "train")]
+    assert sorted(ids) == sorted(train)
+    index = load_file(str(folder / "index.safetensors"))
+    assert index["descriptors"].shape == (len(ids), 1280)
+    assert np.allclose(index["descriptors"].norm(dim=1).numpy(), 1.0, atol=1e-5)
+    out = runs["root"] / "gen-ra"
+    assert _sample(run, runs["core4d"]["storyboard"], out, "--motion", str(runs["core4d"]["motion"])) == 0
+    records = list(load_generation_records(out))
+    assert {(r.sampler, r.steps) for r in records} == {("ddim", 5)}  # the run's tuner.steps
+    refs = {c.clip_id: c for c in load_motion_folder(runs["core4d"]["motion"], "val")}
+    clips = list(load_motion_folder(out))
+    assert len(clips) == len(refs) and all(np.isfinite(c.positions).all() for c in clips)
+    assert main(["sample", "--checkpoint", str(run), "--storyboard", str(runs["core4d"]["storyboard"]),
+                 "--out", str(out) + "-bad", "--split", "val", "--sampler", "ddpm"]) == 2
