@@ -11,17 +11,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "trained in --checkpoint and writes generated-motion shards (the motion "
                               "shard format plus how each row was made). Re-running resumes.")
     p.add_argument("--checkpoint", required=True, metavar="RUN",
-                   help="run folder of `s2c train teacher` or `s2c train student`")
+                   help="run folder of `s2c train teacher`, `student`, `sketch2anim-int` or `retrieval-adapt`")
     p.add_argument("--storyboard", required=True, metavar="SB_DIR", help="storyboard folder")
     p.add_argument("--out", required=True, metavar="GEN_DIR", help="generated-motion folder to write")
     p.add_argument("--split", default="test", help="split to sample (default test)")
     p.add_argument("--clip", dest="clips", action="append", default=[], metavar="ID",
                    help="sample only this clip (repeatable; `s2c info SB_DIR --clips` lists ids)")
     p.add_argument("--sampler", default=None,
-                   help="teacher: ddpm (default) | ddim; student: heun (guided, Algorithm S1)")
+                   help="teacher, sketch2anim-int: ddpm (default) | ddim; student: heun (guided, Algorithm S1); "
+                   "retrieval-adapt: ddim (its tuner)")
     p.add_argument("--steps", type=int, default=None,
                    help="solver steps (default: ddpm 1000, ddim 50, heun the student's sampling.steps on "
-                        "CORE4D-format clips and sampling.steps_interhuman on InterHuman ones)")
+                        "CORE4D-format clips and sampling.steps_interhuman on InterHuman ones, retrieval-adapt "
+                        "its tuner.steps)")
     p.add_argument("--guidance-weight", type=float, default=1.6, help="classifier-free guidance ω (default 1.6)")
     p.add_argument("--samples-per-clip", type=int, default=1, help="samples per storyboard (default 1)")
     p.add_argument("--seed", type=int, default=0, help="global seed; sample seeds derive from it and the clip id")

@@ -1,4 +1,6 @@
-"""``s2c train vqvae|align|teacher|ctmc|student|evaluator``: train one stage from a TOML config.
+"""``s2c train vqvae|align|teacher|ctmc|student|evaluator|sketch2anim-int|retrieval-adapt``: train one
+stage from a TOML config (the last two are the Supp. S4.6 baselines; their tables are
+``[sketch2anim_int]`` and ``[retrieval_adapt]``).
 
 Runs on CPU or CUDA (``--device``), under ``torchrun`` for DDP, and continues an interrupted
 run exactly with ``--resume``. Later stages (teacher, ctmc, surrogate, student) join

@@ -46,6 +46,8 @@ def select_training_set(data: DataConfig, training_set: str, stage: str) -> Data
         raise ConfigError(f"{stage}.training_set = {training_set!r}, but none of the motion folders "
                           f"{[m for m, _ in data.folders]} was ingested from {training_set} data; add one "
                           f"to data.motion_dirs or set {stage}.training_set=\"all\"")
+    if len(kept) == 1:  # the one-folder form, so `s2c sample` finds data.motion_dir as usual
+        return replace(data, motion_dir=kept[0][0], storyboard_dir=kept[0][1], motion_dirs=(), storyboard_dirs=())
     motion, boards = zip(*kept)
     return replace(data, motion_dir="", storyboard_dir="", motion_dirs=tuple(motion),
                    storyboard_dirs=tuple(boards) if all(boards) else ())

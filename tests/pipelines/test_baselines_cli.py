@@ -95,7 +95,7 @@ def test_sketch2anim_int_training_set_switch(runs, capsys):
     assert _train("sketch2anim-int", base + ["sketch2anim_int.training_set=core4d",
                                              f"sketch2anim_int.train.out_dir={run}"]) == 0
     data = json.loads((harness.latest_checkpoint(run) / "config.json").read_text())["data"]
-    assert data["motion_dirs"] == [str(runs["core4d"]["motion"])]
+    assert data["motion_dir"] == str(runs["core4d"]["motion"]) and data["motion_dirs"] == []
     capsys.readouterr()
     assert _train("sketch2anim-int", base + ["sketch2anim_int.training_set=core5d",
                                              f"sketch2anim_int.train.out_dir={run}-bad"]) == 2
