@@ -13,8 +13,8 @@ the same ``--clips`` test storyboards one clip at a time with each method's own 
     Sketch2Colab      guided Heun, K = 30 and K = 60 (Algorithm S1)
 
 and prints wall-clock and CPU seconds per clip (time.process_time: the machine is shared) and
-each method's wall time over the student's K = 30 (Table S6 reports the inverse, "10 to 12
-times faster"). CPU figures of tiny models say nothing about an A100 with paper sizes; what
+each method's wall and CPU time over the student's K = 30 (Table S6 reports the inverse, "10 to
+12 times faster"); on a loaded machine the CPU ratio is the steadier one. CPU figures of tiny models say nothing about an A100 with paper sizes; what
 carries over is the ratio of solver steps and per-step cost.
 
 Usage: ``python benchmarks/baselines_speed.py [--out DIR] [--clips 2] [--threads 1]``
@@ -121,12 +121,13 @@ def main() -> None:
         wall, cpu = time_method(runs[stage], sampler, steps, boards, refs, objects)
         rows.append((name, f"{sampler}-{steps}", wall, cpu))
         print(f"measured {name}: {wall:.2f} s wall, {cpu:.2f} s CPU per clip", flush=True)
-    ours = next(r[2] for r in rows if r[0] == "Sketch2Colab K=30")
+    ours = next(r for r in rows if r[0] == "Sketch2Colab K=30")
     print(f"\nTable S6 on this machine ({len(boards)} test clips of 120 frames, one at a time, tiny config, "
           f"{args.threads} thread(s))")
-    print(f"{'method':<20} {'sampler':<10} {'wall s/clip':>12} {'CPU s/clip':>11} {'wall / ours K=30':>17}")
+    print(f"{'method':<20} {'sampler':<10} {'wall s/clip':>12} {'CPU s/clip':>11} {'wall / ours K=30':>17} "
+          f"{'CPU / ours K=30':>16}")
     for name, sampler, wall, cpu in rows:
-        print(f"{name:<20} {sampler:<10} {wall:>12.2f} {cpu:>11.2f} {wall / ours:>17.2f}")
+        print(f"{name:<20} {sampler:<10} {wall:>12.2f} {cpu:>11.2f} {wall / ours[2]:>17.2f} {cpu / ours[3]:>16.2f}")
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ from sketch2colab.datasets.skeleton import NUM_JOINTS, PELVIS, TRAJECTORY_JOINTS
 from sketch2colab.models.baselines.interaction import soft_contact_loss, soft_penetration_loss
 from sketch2colab.models.denoiser import Conditions, DenoiserConfig, keyframe_gate, path_phase
 from sketch2colab.models.denoiser.blocks import pool_time, zero_module
+from sketch2colab.models.denoiser.distances import distances_from_estimate
 from sketch2colab.models.denoiser.unet import ControlResiduals, Encoder, LatentUNet, proj_like
 from sketch2colab.models.diffusion import VPConfig
 from sketch2colab.models.teacher import TAU_MIN, Decode, DiffusionTeacher, masked_mse
@@ -196,7 +197,13 @@ class Sketch2AnimINT(DiffusionTeacher):
         tau = TAU_MIN + (1.0 - TAU_MIN) * rand(b)
         noise = torch.randn(z0.shape, generator=generator, device="cpu").to(device)
         z_tau = self.schedule.add_noise(z0, noise, tau).to(z0.dtype) * entity_mask[:, None, :, None].to(z0.dtype)
-        eps = self.eps(z_tau, tau, cond, entity_mask)
+        distances = None  # self-conditioned D_q of S12 as the teacher trains and samples (``self.cfg``)
+        if float(rand(1)) < self.cfg.self_condition:
+            with torch.no_grad():
+                first = self.eps(z_tau, tau, cond, entity_mask, None)
+                distances = distances_from_estimate(decode, self.schedule.predict_z0(z_tau, first, tau).float(),
+                                                    entity_mask)
+        eps = self.eps(z_tau, tau, cond, entity_mask, distances)
         rec = masked_mse(eps, noise, entity_mask)
         parts = {"eps_mse": float(rec.detach())}
         if truth is None or batch is None:
