@@ -64,6 +64,7 @@ def build_retrieval_adapt(cfg: RetrievalAdaptConfig, frozen: FrozenInputs) -> Re
 
 
 def save_index(folder: Path, index: MotionIndex) -> None:
+    """Write ``index`` into a checkpoint folder (module docstring)."""
     save_file({"descriptors": index.descriptors.contiguous().cpu(), "features": index.features.contiguous().cpu(),
                "entity_mask": index.entity_mask.contiguous().cpu()}, str(folder / INDEX_WEIGHTS))
     atomic_write_json(folder / INDEX_IDS, {"clip_ids": index.clip_ids})

@@ -11,10 +11,13 @@ import numpy as np
 import pytest
 from safetensors.torch import load_file
 
+from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.datasets.generated_shards import load_generation_records
 from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training import harness
+from sketch2colab.pipelines.training.baseline_data import select_training_set
+from sketch2colab.pipelines.training.data import DataConfig
 
 CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "tiny.toml")
 SMALL = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebook_sizes=[32, 32]",
@@ -102,6 +105,17 @@ def test_sketch2anim_int_training_set_switch(runs, capsys):
     assert "training_set" in capsys.readouterr().err
     assert _train("sketch2anim-int", base + [f"sketch2anim_int.backbone_checkpoint={runs['vqvae']}",
                                              f"sketch2anim_int.train.out_dir={run}-bad2"]) == 2
+
+
+def test_training_sets_pick_folders_by_their_ingest_source(training_chain, interhuman_chain):
+    core, ih = (str(training_chain["motion"]), str(training_chain["storyboard"])), \
+        (str(interhuman_chain["motion"]), str(interhuman_chain["storyboard"]))
+    union = DataConfig(motion_dirs=[core[0], ih[0]], storyboard_dirs=[core[1], ih[1]])
+    assert select_training_set(union, "all", "x") == union
+    assert select_training_set(union, "interhuman", "x").folders == (ih,)
+    assert select_training_set(union, "core4d", "x").motion_dir == core[0]
+    with pytest.raises(ConfigError, match="x.training_set = 'interhuman'.*ingested from interhuman"):
+        select_training_set(DataConfig(motion_dir=core[0], storyboard_dir=core[1]), "interhuman", "x")
 
 
 @pytest.mark.slow
