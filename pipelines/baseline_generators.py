@@ -11,6 +11,7 @@ retrieval index; ``--steps`` is the tuner's DDIM step count (default the run's
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -30,10 +31,10 @@ class Sketch2AnimGenerator(TeacherGenerator):
     kind = "sketch2anim-int"
     samplers = ("ddpm", "ddim")
 
-    def __init__(self, folder: Path, info: dict, device: torch.device) -> None:
+    def __init__(self, folder: Path, info: dict, device: torch.device, overrides: Sequence[str] = ()) -> None:
         from sketch2colab.pipelines.training.stage_sketch2anim import build_sketch2anim
 
-        RunGenerator.__init__(self, folder, info, device)  # not the teacher's model: this run's own
+        RunGenerator.__init__(self, folder, info, device, overrides)  # not the teacher's model: this run's own
         model = build_sketch2anim(config_from_dict(Sketch2AnimConfig, info["baseline"], "baseline"),
                                   self.model_config, config_from_dict(VPConfig, info["diffusion"], "diffusion"),
                                   self.frozen)
@@ -47,10 +48,10 @@ class RetrievalAdaptGenerator(RunGenerator):
     kind = "retrieval-adapt"
     samplers = ("ddim",)
 
-    def __init__(self, folder: Path, info: dict, device: torch.device) -> None:
+    def __init__(self, folder: Path, info: dict, device: torch.device, overrides: Sequence[str] = ()) -> None:
         from sketch2colab.pipelines.training.stage_retrieval import build_retrieval_adapt, load_index
 
-        super().__init__(folder, {**info, "model": {}}, device)  # this run has no latent denoiser config
+        super().__init__(folder, {**info, "model": {}}, device, overrides)  # this run has no latent denoiser config
         self.info = info
         self.config = config_from_dict(RetrievalAdaptConfig, info["baseline"], "baseline")
         self.model = self._load_weights(build_retrieval_adapt(self.config, self.frozen))
