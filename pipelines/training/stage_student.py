@@ -23,6 +23,8 @@ and without conditions (``rf_uncond``), and the distillation loss (``distill``).
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -183,12 +185,22 @@ class StudentStage:
         self.step = 0
 
     def _check_ctmc(self) -> dict | None:
-        """The CTMC run's config.json (None without one), checked against the VQ-VAE and num_phases."""
+        """The CTMC run's config.json (None without one), checked against the VQ-VAE and num_phases.
+
+        ``student.model.num_phases = 1`` (the configs' value, one velocity field) with a CTMC run
+        becomes the run's S: the phase-mixed velocity of S44 has one sub-field per CTMC state, so
+        naming a CTMC run is enough (the "S = 2" rows of Table S7 retrain only the CTMC's S). The
+        resolved value is what the checkpoint's config.json records. Any other mismatch is an error.
+        """
         c = self.config
         if not c.ctmc_checkpoint:
             return None
         ctmc, info = load_ctmc(c.ctmc_checkpoint)
         FrozenCTMC(ctmc, info).check_decoder(self.frozen.decoder.fingerprint)
+        if c.model.num_phases == 1 and ctmc.num_states > 1:
+            print(f"student.model.num_phases: {ctmc.num_states} sub-fields, the S of the CTMC run {c.ctmc_checkpoint}",
+                  flush=True)
+            self.config = c = dataclasses.replace(c, model=dataclasses.replace(c.model, num_phases=ctmc.num_states))
         if ctmc.num_states != c.model.num_phases:
             raise ConfigError(f"student.model.num_phases = {c.model.num_phases}, but the CTMC run "
                               f"{c.ctmc_checkpoint} has S = {ctmc.num_states} states; set "

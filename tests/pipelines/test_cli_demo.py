@@ -51,6 +51,10 @@ def test_demo_runs_every_stage(demo, capsys):
     assert "mpjpe_mm" in final_val_metrics(out / "runs" / "vqvae")
     for stage in ("teacher", "ctmc", "surrogate", "student", "evaluator"):
         assert json.loads((out / "runs" / stage / "latest.json").read_text())["step"] == 2, stage
+    # the student names the CTMC run and keeps the configs' num_phases = 1: it takes the run's S (S44)
+    student = json.loads((out / "runs" / "student" / "checkpoints" / "step-000002" / "config.json").read_text())
+    ctmc = json.loads((out / "runs" / "ctmc" / "checkpoints" / "step-000002" / "config.json").read_text())
+    assert student["model"]["num_phases"] == ctmc["model"]["num_states"] == 3
     tests = {c.clip_id for c in load_motion_folder(out / "motion" / "core4d", "test")}
     generated = list(load_motion_folder(out / "generated", "test"))
     assert {c.clip_id.split("#")[0] for c in generated} == tests and all(np.isfinite(c.positions).all()
