@@ -103,6 +103,17 @@ REST_OFFSETS: np.ndarray = np.concatenate(
 # foot-bone length (``models.energies.body``).
 TOE_JOINT_HEIGHT = 0.03
 
+# The capsule body (models.energies.body, storyboard.events' person contacts): the radius of
+# the bone ending at each joint, metres; rough half-thicknesses of the SMPL neutral body,
+# hand-set (not fitted).
+BONE_RADII: dict[str, float] = {
+    "left_hip": 0.08, "right_hip": 0.08, "spine1": 0.10, "left_knee": 0.07,
+    "right_knee": 0.07, "spine2": 0.10, "left_ankle": 0.05, "right_ankle": 0.05,
+    "spine3": 0.10, "left_foot": 0.03, "right_foot": 0.03, "neck": 0.05, "left_collar": 0.05,
+    "right_collar": 0.05, "head": 0.09, "left_shoulder": 0.05, "right_shoulder": 0.05,
+    "left_elbow": 0.045, "right_elbow": 0.045, "left_wrist": 0.035, "right_wrist": 0.035,
+}
+
 
 def bone_lengths(positions: np.ndarray, bones: tuple[tuple[int, int], ...] = BONES) -> np.ndarray:
     """Lengths of the given bones.

@@ -6,7 +6,11 @@ for root translation". Here, all vectorised over humans, joints and frames:
 
 (ii)  ``contact_onset`` / ``contact_offset``: a wrist comes within ``contact_enter`` of an
       object (its anchors, or its surface approximated by the mesh's canonical bounding box)
-      or of the other person's wrist, and leaves beyond ``contact_leave`` (hysteresis); runs
+      or, in a clip without objects, of the other person's body (the surface of its capsule
+      body, ``skeleton.BONE_RADII``: a hand on the other's hand, arm, shoulder or back; with an
+      object a hand near the other person is on the object, and a person contact there would
+      read as a hand–object window in the guidance targets), and leaves beyond
+      ``contact_leave`` (hysteresis); runs
       and gaps shorter than ``min_contact_seconds`` are flicker and removed.
       ``handoff``: an object changes hands — the giver held it alone, the receiver took hold,
       the giver let go (the event's frame and human), the receiver then held it alone.
@@ -22,8 +26,8 @@ for root translation". Here, all vectorised over humans, joints and frames:
       person is not travelling: during locomotion every step and arm swing is such a peak
       and none is a storyboard beat (the travel's beats are its starts, stops and turns).
 
-Event fields: ``human`` and ``joint`` are the person and wrist (contacts, with the first
-person's wrist for hand-to-hand contact), the person and foot (stance), the person and
+Event fields: ``human`` and ``joint`` are the person and wrist (contacts; a hand-to-hand
+contact is one for each hand, each on the other's body), the person and foot (stance), the person and
 ``PELVIS`` (root events), the person and end-effector (speed peaks); a handoff's ``human``
 is the giver and its ``joint`` is -1. Scores: 1 for contacts, hand-offs and stance changes;
 the run's peak speed (m/s) for starts and stops; (1 − cos θ) / 2 for a heading change θ;
@@ -38,7 +42,8 @@ import numpy as np
 from scipy.signal import find_peaks
 
 from sketch2colab.datasets.errors import ConfigError
-from sketch2colab.datasets.skeleton import END_EFFECTORS, FEET, PELVIS, WRISTS
+from sketch2colab.datasets.skeleton import (BONE_RADII, BONES, END_EFFECTORS, FEET, JOINT_NAMES,
+                                             PELVIS, WRISTS)
 from sketch2colab.storyboard.camera import float_range
 from sketch2colab.storyboard.trajectories import savgol_smooth
 from sketch2colab.storyboard.types import Event
@@ -305,6 +310,32 @@ def hand_object_distances(positions: np.ndarray, rotations: np.ndarray, translat
     return np.minimum(sdf, to_anchor)
 
 
+def hand_body_distances(positions: np.ndarray) -> np.ndarray:
+    """Distance of each wrist of persons 0 and 1 to the other one's capsule-body surface.
+
+    Args:
+        positions: (H >= 2, N, 22, 3) metres.
+
+    Returns:
+        (2, 2, N) metres, [toucher, wrist (``WRISTS`` order), frame]: the wrist centre's
+        distance to the nearest bone capsule (axis segment, radius ``BONE_RADII``) of the
+        other person (its hands are its forearm capsules' wrist ends); negative inside it.
+    """
+    parent, child = (np.array(i) for i in zip(*BONES))
+    radius = np.array([BONE_RADII[JOINT_NAMES[c]] for c in child])                 # (21,)
+    out = []
+    for toucher in (0, 1):
+        body = positions[1 - toucher]                                               # (N, 22, 3)
+        start, axis = body[:, parent], body[:, child] - body[:, parent]            # (N, 21, 3)
+        wrists = positions[toucher][:, list(WRISTS), None]                          # (N, 2, 1, 3)
+        along = np.einsum("nwbc,nbc->nwb", wrists - start[:, None], axis)
+        t = np.clip(along / np.maximum(np.einsum("nbc,nbc->nb", axis, axis), 1e-12)[:, None],
+                    0.0, 1.0)                                                       # (N, 2, 21)
+        nearest = start[:, None] + t[..., None] * axis[:, None]                    # (N, 2, 21, 3)
+        out.append((_norm(wrists - nearest) - radius).min(-1).T)                   # (2, N)
+    return np.stack(out)
+
+
 def contact_states(distances: np.ndarray, fps: float, config: EventConfig) -> np.ndarray:
     """(..., N) bool contact state of (..., N) distances: hysteresis, then flicker removed."""
     state = hysteresis(distances < config.contact_enter, distances > config.contact_leave)
@@ -360,8 +391,8 @@ def detect_stance_events(positions: np.ndarray, fps: float, config: EventConfig)
 def _hand_contacts(positions: np.ndarray, fps: float, config: EventConfig, rotations: np.ndarray,
                    translations: np.ndarray, object_anchors: np.ndarray,
                    boxes: np.ndarray) -> list[Event]:
-    """Hand–object contacts and hand-offs, and hand-to-hand contacts of persons 0 and 1 (one
-    contact-state pass over all the rows)."""
+    """Hand–object contacts and hand-offs, and (clips without objects) the hand-to-body
+    contacts of persons 0 and 1 (one contact-state pass over all the rows)."""
     num_humans, num_frames = positions.shape[:2]
     num_objects = len(rotations)
     rows, joints, humans = [], [], []
@@ -371,12 +402,10 @@ def _hand_contacts(positions: np.ndarray, fps: float, config: EventConfig, rotat
         rows.append(dist.reshape(-1, num_frames))
         joints.append(np.asarray(WRISTS)[index // num_objects % 2])
         humans.append(index // (2 * num_objects))
-    if num_humans >= 2:
-        wrists = positions[:2, :, list(WRISTS)]                                  # (2, N, 2, 3)
-        dist = _norm(wrists[0][:, :, None] - wrists[1][:, None])                # (N, 2, 2)
-        rows.append(dist.reshape(num_frames, 4).T)                              # (4, N)
-        joints.append(np.repeat(np.asarray(WRISTS), 2))
-        humans.append(np.zeros(4, int))
+    if num_humans >= 2 and num_objects == 0:  # with an object, a hand near the other is on it
+        rows.append(hand_body_distances(positions).reshape(4, num_frames))    # (toucher, wrist)
+        joints.append(np.tile(np.asarray(WRISTS), 2))
+        humans.append(np.repeat(np.arange(2), 2))
     if not rows:
         return []
     state = contact_states(np.concatenate(rows), fps, config)                    # (C, N)

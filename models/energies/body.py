@@ -3,9 +3,9 @@
 No body mesh is available, so every human is a set of capsules, one per bone of the 22-joint
 skeleton, and its feet touch the floor at sole points derived from the skeleton:
 
-* :data:`BONE_RADII`: the capsule radius of the bone ending at each joint, rough
-  half-thicknesses of the SMPL neutral body, hand-set (not fitted). :data:`JOINT_RADII`: the
-  body's radius at a joint, the largest radius of the bones meeting there (the sphere of the
+* :data:`~sketch2colab.datasets.skeleton.BONE_RADII`: the capsule radius of the bone ending
+  at each joint (the storyboard's person-contact events use the same body).
+  :data:`JOINT_RADII`: the body's radius at a joint, the largest radius of the bones meeting there (the sphere of the
   capsule body around the joint; the hand's surface at the wrist, for contact).
 * A toe (foot) joint sits :func:`toe_heights` d above the sole of its flat foot: the
   skeleton's :data:`~sketch2colab.datasets.skeleton.TOE_JOINT_HEIGHT` per unit rest
@@ -34,17 +34,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sketch2colab.datasets.skeleton import (ANKLES, BONES, FEET, JOINT_NAMES, REST_OFFSETS,
-                                             TOE_JOINT_HEIGHT)
+from sketch2colab.datasets.skeleton import (ANKLES, BONE_RADII, BONES, FEET, JOINT_NAMES,
+                                             REST_OFFSETS, TOE_JOINT_HEIGHT)
 from sketch2colab.models.energies.normalization import safe_norm
 
-BONE_RADII: dict[str, float] = {
-    "left_hip": 0.08, "right_hip": 0.08, "spine1": 0.10, "left_knee": 0.07,
-    "right_knee": 0.07, "spine2": 0.10, "left_ankle": 0.05, "right_ankle": 0.05,
-    "spine3": 0.10, "left_foot": 0.03, "right_foot": 0.03, "neck": 0.05, "left_collar": 0.05,
-    "right_collar": 0.05, "head": 0.09, "left_shoulder": 0.05, "right_shoulder": 0.05,
-    "left_elbow": 0.045, "right_elbow": 0.045, "left_wrist": 0.035, "right_wrist": 0.035,
-}
 BONE_RADIUS_LIST: tuple[float, ...] = tuple(BONE_RADII[JOINT_NAMES[c]] for _, c in BONES)
 JOINT_RADII: tuple[float, ...] = tuple(
     max(BONE_RADII[JOINT_NAMES[c]] for p, c in BONES if j in (p, c))

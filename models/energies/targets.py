@@ -16,11 +16,15 @@ motion), so the guided sampler and the tests build their targets the same way:
   hand h, w is in intended contact between its ``contact_onset`` and ``contact_offset``
   events (an offset with no onset before it: since frame 0). In a clip with an object these
   are hand–object contact pairs (E_cnt); the storyboard does not say which object, so with
-  several the nearest counts. In a clip without objects they are the hand–hand contacts
-  keyframes.py records under human 0 (it keeps only that person's wrist), which designate
-  no contact pair but switch spacing off for the hands of both people. Spacing pairs: every
-  joint of each person against the other bodies, active outside the person's own intended
-  hand contact.
+  several the nearest counts. In a clip without objects they are person–person contacts
+  (``storyboard.events``: hand to hand, recorded under human 0's wrist, and hand to the
+  other's body, under the toucher's wrist), which designate no contact pair (the storyboard
+  does not say which part is touched) but switch spacing off. Spacing pairs: every joint of
+  each person against the other bodies, active outside the person's own intended hand
+  contact and, without objects, outside every person–person contact window (all joints of
+  both people: a hug or a tap brings arms and trunks together, and S2.5.4 designates
+  spacing pairs "to discourage premature crowding *before* intended contact"; inside the
+  window E_pen still keeps the bodies from interpenetrating).
 
 :meth:`GuidanceTargets.with_lifted` swaps in the lifted proxies the alignment encoders give
 at sampling time. Shapes: B clips, K keyframes, H humans, Jt trajectories per human, V / L
@@ -354,8 +358,12 @@ def _interaction_arrays(storyboards: Sequence[Storyboard], object_names: Sequenc
     with_object = np.array([len(names) > 0 for names in object_names])
     spacing = np.repeat(human_mask[:, :, None, None], NUM_JOINTS, 2).repeat(n, 3)  # (B, H, 22, N)
     spacing[:, :, list(WRISTS)] &= ~windows
-    hand_hand = windows.any((1, 2)) & ~with_object[:, None]  # (B, N)
-    spacing[:, :, list(WRISTS)] &= ~hand_hand[:, None, None, :]
+    # Reading of S2.5.4 (module docstring): U_sp holds no pair of the two people while they
+    # are in intended contact; the storyboard names the touching hand, not the touched part,
+    # so every joint is released (was: the hands only, which left a hug's or a tap's arms and
+    # trunks scored against the truth).
+    person_contact = windows.any((1, 2)) & ~with_object[:, None]  # (B, N)
+    spacing &= ~person_contact[:, None, None, :]
     return dict(contact_window=windows, hand_object_contact=with_object,
                 spacing_active=spacing.reshape(b, h * NUM_JOINTS, n))
 

@@ -5,10 +5,11 @@ import pytest
 
 from factories import make_box_asset, make_still_clip
 from sketch2colab.datasets.errors import ConfigError
-from sketch2colab.datasets.skeleton import FEET, PELVIS, WRISTS
+from sketch2colab.datasets.skeleton import BONE_RADII, FEET, PELVIS, WRISTS
 from scipy.signal import find_peaks
 
 from sketch2colab.storyboard.events import (EventConfig, debounce, detect_events, edges, find_row_peaks,
+                                            hand_body_distances,
                                             hysteresis)
 
 CONFIG = EventConfig()
@@ -92,14 +93,49 @@ def test_contact_flicker_is_not_an_event():
 
 
 def test_hand_to_hand_contact():
+    """Each hand touches the other's body: the contact is one onset per toucher. The wrist
+    centres close at 0.01 m per frame; the other's forearm capsule (radius BONE_RADII
+    ["right_wrist"] = 0.035 m) ends at its wrist, so the surface gap gap - 0.035 drops below
+    contact_enter = 0.10 m once gap < 0.135, at frame 37 (gap 0.13)."""
     clip = make_still_clip(num_frames=90, objects=0)
     pos = clip.positions.copy()
     n = np.arange(90)
-    gap = np.clip(0.5 - 0.01 * n, 0.02, None)  # < 0.10 from frame 41 on
+    gap = np.clip(0.5 - 0.01 * n, 0.02, None)
     pos[0, :, WRISTS[1]] = np.stack([np.zeros(90), np.full(90, 1.3), -gap / 2], -1)
     pos[1, :, WRISTS[1]] = np.stack([np.zeros(90), np.full(90, 1.3), gap / 2], -1)
-    onsets = _frames(_events(clip.replace(positions=pos)), "contact_onset", 0, WRISTS[1])
-    assert len(onsets) == 1 and abs(onsets[0] - 41) <= 2
+    events = _events(clip.replace(positions=pos))
+    for human in (0, 1):
+        assert _frames(events, "contact_onset", human, WRISTS[1]) == [37], human
+        assert _frames(events, "contact_onset", human, WRISTS[0]) == [], human
+
+
+def test_hand_on_the_other_persons_shoulder_is_a_contact_of_the_toucher_only():
+    """A hand resting on the other's shoulder (not on its hand) is a person-person contact,
+    recorded under the toucher's wrist; the touched person has none."""
+    clip = make_still_clip(num_frames=90, objects=0)
+    pos = clip.positions.copy()
+    shoulder = pos[1, 0, 17]                                  # person 1's right shoulder
+    n = np.arange(90)
+    lift = np.where(n >= 45, 0.05 + BONE_RADII["right_shoulder"], 0.6)  # on it from frame 45
+    pos[0, :, WRISTS[0]] = shoulder + np.stack([np.zeros(90), lift, np.zeros(90)], -1)
+    events = _events(clip.replace(positions=pos))
+    assert _frames(events, "contact_onset", 0, WRISTS[0]) == [45]
+    assert not [e for e in events if e.kind == "contact_onset" and e.human == 1]
+
+
+def test_hand_body_distance_hand_case():
+    """A wrist 0.2 m straight above the midpoint of the other's upper-arm bone (radius 0.045,
+    the elbow's bone) is 0.2 - 0.045 from its surface, unless another capsule is nearer."""
+    pos = np.zeros((2, 1, 22, 3))
+    pos[1, 0] = (10.0 + np.arange(22))[:, None] * np.array([0.0, 0.0, 1.0])  # every other joint far off
+    pos[1, 0, 18] = [0.0, 0.0, 0.0]                                      # left elbow
+    pos[1, 0, 16] = [-0.3, 0.0, 0.0]                                     # left shoulder
+    pos[1, 0, 13] = [-0.3, 0.0, 0.0]                                     # left collar (a point bone)
+    pos[0, 0] = 50.0
+    pos[0, 0, WRISTS[0]] = [-0.15, 0.2, 0.0]
+    d = hand_body_distances(pos)
+    assert d.shape == (2, 2, 1)
+    assert d[0, 0, 0] == pytest.approx(0.2 - BONE_RADII["left_elbow"])
 
 
 def _holding(clip, human, wrist, frames):
