@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from sketch2colab.datasets.synth import choreo
+from sketch2colab.datasets.synth.meshes import PALM_OFFSET
 from sketch2colab.datasets.synth.paths import compose_planar, heading_towards
 from sketch2colab.datasets.synth.scenes_object import pair
 from sketch2colab.datasets.synth.script import frame_times
@@ -219,7 +220,10 @@ def pull_hand(rng, fps: float):
     meet[:, 1] = min(a.rest_height(16), b.rest_height(16)) - 0.3  # below the lower shoulders
     reach, release = (t_take - 0.4, t_take + 0.2), (a_arrive + 0.2, a_arrive + 0.7)
     a.reach(hand, reach, release, meet)
-    b.attach(hand, reach, release, 20 + hand, np.array([0.0, -0.03, 0.0]))  # a same-hand grip
+    # a same-hand grip: B's wrist past A's palm (the hand's +-x in its frame) and a palm's
+    # depth below it, so the forearms lead away from the clasp instead of through each other
+    grip = np.array([(0.08 if hand == 0 else -0.08), -PALM_OFFSET, 0.0])
+    b.attach(hand, reach, release, 20 + hand, grip)
     b.add("bend", (t_turn + 0.6, t_turn + 1.0), (t_turn + 1.6, t_turn + 2.4), -0.12)
     return actors, {"hand": hand, "speed": speed, "turn": "left" if veer > 0 else "right"}
 
@@ -228,7 +232,9 @@ def sit_side(rng, fps: float):
     """Both walk to a seat (unseen), turn around and sit side by side, then talk seated."""
     yaw = rng.uniform(-np.pi, np.pi)
     fwd, left = choreo.facing_line(yaw)
-    apart = rng.uniform(0.55, 0.75)
+    # seat centres apart: the inner hands rest ~0.3 m out from each pelvis, so closer seats
+    # put them into each other for the whole sitting (an unscripted, clip-long hand contact)
+    apart = rng.uniform(0.72, 0.85)
     distance = rng.uniform(2.0, 3.2)
     speed = rng.uniform(0.8, 1.2)
     times = frame_times(12.0, fps)
@@ -279,7 +285,9 @@ def shoulder_tap(rng, fps: float):
     turn = 1.0 if shoulder == 0 else -1.0
     b.key(tap + 0.85, compose_planar(b_pose, np.array([0.0, 0.07, turn * np.pi / 2])))  # this way round
     b.key(tap + 1.3, compose_planar(b_pose, np.array([0.0, 0.15, turn * np.pi])))
-    a.attach(hand, (tap - 0.35, tap), (tap + 0.2, tap + 0.5), 16 + shoulder, np.array([0.0, 0.05, -0.03]))
+    # the fingers tap: the wrist a hand's length above and behind the shoulder, not inside it
+    a.attach(hand, (tap - 0.35, tap), (tap + 0.2, tap + 0.5), 16 + shoulder,
+             np.array([0.0, 0.10, -0.07]))
     a.key(tap + 0.8, np.array([*behind[:2], yaw]))
     a_back = compose_planar(np.array([*behind[:2], yaw]), np.array([0.0, -0.35, 0.0]))
     a.key(tap + 1.6, a_back)

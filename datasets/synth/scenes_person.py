@@ -12,9 +12,12 @@ from __future__ import annotations
 import numpy as np
 
 from sketch2colab.datasets.synth import choreo
+from sketch2colab.datasets.synth.meshes import PALM_OFFSET
 from sketch2colab.datasets.synth.paths import compose_planar
 from sketch2colab.datasets.synth.scenes_object import pair
 from sketch2colab.datasets.synth.script import frame_times
+
+HUG_STAGGER = 0.09  # m each hugger stands to its own right: heads side by side, not head on
 
 
 def approach(rng, fps: float):
@@ -151,14 +154,14 @@ def high_five(rng, fps: float):
     starts, stops = choreo.opposed(yaw, start_gap), choreo.opposed(yaw, gap)
     height = min(actors[0].rest_height(16), actors[1].rest_height(16)) + 0.2  # above the shoulders
     for p, actor in enumerate(actors):
-        sign = 1.0 if p == 0 else -1.0
         actor.key(0.0, starts[p])
         choreo.walk(actor, walk[0], starts[p], stops[p], speed)
         actor.key(hit + 0.5, stops[p])
-        if after == "walk on":
-            actor.key(hit + 0.8, np.array([*stops[p][:2], stops[p][2] - sign * 0.5]))
-            goal = compose_planar(stops[p], np.array([0.6 * sign, 2.5, 0.0]))
-            choreo.walk(actor, hit + 0.9, stops[p], np.array([*goal[:2], stops[p][2]]), speed)
+        if after == "walk on":  # each steps to its own left first, then walks on past the other
+            aside = compose_planar(stops[p], np.array([0.5, 0.1, 0.6]))
+            goal = compose_planar(stops[p], np.array([0.55, 2.3, 0.0]))
+            choreo.walk(actor, choreo.walk(actor, hit + 0.7, stops[p], aside, speed), aside,
+                        goal, speed)
         else:
             actor.key(hit + 1.8, compose_planar(stops[p], np.array([0.0, -0.6, 0.0])))
     if jump:
@@ -171,7 +174,9 @@ def high_five(rng, fps: float):
         meet[[0, 2]] = lateral * left
         for p, actor in enumerate(actors):
             own = h if p == 0 else 1 - h
-            actor.reach(own, reach, release, meet)
+            sign = 1.0 if p == 0 else -1.0  # palm to palm: each wrist PALM_OFFSET short of the meeting point
+            palm = sign * PALM_OFFSET * np.array([fwd[0], 0.0, fwd[1]])
+            actor.reach(own, reach, release, meet - palm)
             actor.wrist(own, reach, release, flex=-0.5)
     return actors, {"double": double, "hand": hand, "speed": speed, "after": after, "jump": jump}
 
@@ -188,8 +193,13 @@ def hug(rng, fps: float):
     times = frame_times(release[1] + rng.uniform(1.0, 1.5) + 0.5, fps)
     actors = pair(rng, times)
     a, b = actors
-    starts, stops = choreo.opposed(yaw, start_gap), choreo.opposed(yaw, gap)
-    backs = choreo.opposed(yaw, gap + rng.uniform(0.8, 1.2))
+    # each a little to its own right, so the heads pass beside each other (over the shoulders),
+    # and stepping back straight (not across each other's knees)
+    _, left = choreo.facing_line(yaw)
+    stops, backs = ([pose + np.array([*(sign * HUG_STAGGER * left), 0.0])
+                     for pose, sign in zip(choreo.opposed(yaw, g), (-1.0, 1.0))]
+                    for g in (gap, gap + rng.uniform(0.8, 1.2)))
+    starts = choreo.opposed(yaw, start_gap)
     for p, actor in enumerate(actors):
         actor.key(0.0, starts[p])
         choreo.walk(actor, walk[0], starts[p], stops[p], speed)
@@ -200,10 +210,12 @@ def hug(rng, fps: float):
     for h in (0, 1):
         s = 1.0 if h == 0 else -1.0
         behind = b.point(9) + np.stack([np.sin(b.root[:, 2]), np.zeros(len(times)),
-                                        np.cos(b.root[:, 2])], -1) * -0.14
+                                        np.cos(b.root[:, 2])], -1) * -0.12
         lateral = np.stack([np.cos(b.root[:, 2]), np.zeros(len(times)), -np.sin(b.root[:, 2])], -1)
-        a.reach(h, reach, release, behind - s * 0.08 * lateral + np.array([0, 0.12 if high else -0.05, 0]))
-        b.attach(h, reach, release, 3 if high else 9, np.array([-s * 0.09, 0.0, -0.13]))
+        # the hands round the other's back, just clear of its trunk (not through its flanks)
+        a.reach(h, reach, release,
+                behind - s * 0.12 * lateral + np.array([0, 0.12 if high else -0.05, 0]))
+        b.attach(h, reach, release, 3 if high else 9, np.array([-s * 0.12, 0.0, -0.12]))
     return actors, {"speed": speed, "high": high, "hold": hold}
 
 
