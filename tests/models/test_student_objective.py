@@ -86,7 +86,7 @@ def test_contact_gate_averages_pi_over_the_intended_contact_steps_and_follows_th
     assert torch.allclose(d_pi, torch.tensor([[[0.0, 0.0, 0.0], [0.0, 2.0, 0.5]]]), atol=1e-6)
     assert not contact_gate(pi, window, w_cnt, w_hold, iteration=9, cfg=cfg).requires_grad  # before: π stopped
     no_window = contact_gate(pi, torch.zeros_like(window), w_cnt, w_hold, iteration=10, cfg=cfg)
-    assert float(no_window) == pytest.approx(2.0 * 0.4 + 0.5 * 0.2, rel=1e-6)  # mean over both steps
+    assert float(no_window.detach()) == pytest.approx(2.0 * 0.4 + 0.5 * 0.2, rel=1e-6)  # mean over both steps
     two = contact_gate(pi[..., :2].detach() / pi[..., :2].detach().sum(-1, keepdim=True), window, w_cnt, w_hold,
                        None, cfg)  # S = 2: the contact state merges hold, no hold group
     assert float(two) == pytest.approx(2.0 * 0.5 / 0.7, rel=1e-5)
