@@ -206,6 +206,13 @@ def data_steps(opts: ExperimentOptions, frames: int) -> list[Step]:
     return steps
 
 
+def _ctmc_states(opts: ExperimentOptions, ctmc_sets: Sequence[str] = ()) -> int:
+    """S of the CTMC these overrides train: the student's ``num_phases`` must equal it (S44)."""
+    from sketch2colab.pipelines.training.experiment import load_experiment
+
+    return load_experiment(opts.config, [*opts.overrides, *ctmc_sets]).ctmc.model.num_states
+
+
 def training_steps(opts: ExperimentOptions) -> list[Step]:
     """The shared stages once, then the seeded stages per seed (with the retrained ablations)."""
     p = _layout(opts)
@@ -228,7 +235,8 @@ def training_steps(opts: ExperimentOptions) -> list[Step]:
                         _train_argv(opts, stage, out_dir, sets))
 
         student_sets = [f"student.teacher_checkpoint={runs / TEACHER}", f"student.ctmc_checkpoint={runs / 'ctmc'}",
-                        f"student.surrogate_checkpoint={runs / 'surrogate'}"]
+                        f"student.surrogate_checkpoint={runs / 'surrogate'}",
+                        f"student.model.num_phases={_ctmc_states(opts)}"]
         steps += [train("teacher", runs / TEACHER, "train the diffusion teacher"),
                   train("ctmc", runs / "ctmc", "train the CTMC phase scheduler"),
                   train("surrogate", runs / "surrogate", "train the Jacobian surrogate"),
@@ -239,8 +247,9 @@ def training_steps(opts: ExperimentOptions) -> list[Step]:
             if ctmc_sets:
                 ctmc_dir = runs / f"ctmc-{_slug(name)}"
                 steps.append(train("ctmc", ctmc_dir, f"train the CTMC for {name}", ctmc_sets))
-            extra = [s for s in student_sets if not s.startswith("student.ctmc_checkpoint=")]
-            extra += [f"student.ctmc_checkpoint={ctmc_dir}"] + own
+            extra = [s for s in student_sets if not s.startswith(("student.ctmc_checkpoint=", "student.model.num_"))]
+            extra += [f"student.ctmc_checkpoint={ctmc_dir}", f"student.model.num_phases={_ctmc_states(opts, ctmc_sets)}"]
+            extra += own
             steps.append(train("student", runs / f"student-{_slug(name)}", f"train the student {name}", extra))
     return steps
 
