@@ -1,4 +1,5 @@
-"""``EXP_DIR/report.md`` of ``s2c experiment``: Tables 2, S5, S6 and S7 shaped as in the supplement.
+"""``EXP_DIR/report.md`` of ``s2c experiment``: Tables 2, S5, S6 and S7 shaped as in the supplement
+(Table 2 / S6 with the Supp. S4.6 baselines RetrievAdapt and Sketch2Anim-INT next to ours).
 
 Reads what the plan's steps wrote — each row's ``metrics.json`` (``s2c evaluate``), the
 generation records (seconds per clip) and ``timings.json`` (training wall / CPU seconds) — and
@@ -19,10 +20,16 @@ from sketch2colab.datasets.generated_shards import load_generation_records
 from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.pipelines.evaluation.evaluate_stage import protocol_notes
 from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS, Value, markdown_table, write_csv
-from sketch2colab.pipelines.experiment_stage import (RECON, STUDENT, TEACHER, ExperimentOptions, Row,
+from sketch2colab.pipelines.experiment_stage import (BASELINES, RECON, STUDENT, TEACHER, ExperimentOptions, Row,
                                                      generated_rows, not_run_rows)
 
 GROUND_TRUTH = "ground truth"
+# Table 2 / S6 rows: row key -> the training stage whose wall / CPU seconds Table S6 shows (a
+# baseline's key is its stage) ...
+MAIN_STAGES = {RECON: "vqvae", **{stage: stage for stage in BASELINES.values()}, TEACHER: "teacher",
+               STUDENT: "student"}
+# ... and what that time covers where it is not the whole model.
+TRAINED_PART = {STUDENT: " (student only)", "sketch2anim-int": " (controls only; frozen backbone: the teacher)"}
 CALIBRATION = (("ece", "ECE (%) ↓", ""), ("brier", "Brier ↓", ""))
 # Table S5's variants, in its order (names of experiment_stage's ablation dicts); the π-gate and
 # the CTMC granularities are Table S7's.
@@ -97,11 +104,10 @@ def efficiency_table(rows: Sequence[Row], summary: Mapping[str, Mapping[str, Val
              "|---|---|---|---|"]
     seen = set()
     for row in rows:
-        if row.name in seen or row.name not in summary or row.key not in (RECON, TEACHER, STUDENT):
+        if row.name in seen or row.name not in summary or row.key not in MAIN_STAGES:
             continue
         seen.add(row.name)
-        stage = {RECON: "vqvae", TEACHER: "teacher", STUDENT: "student"}[row.key]
-        what = " (student only)" if row.key == STUDENT else ""
+        stage, what = MAIN_STAGES[row.key], TRAINED_PART.get(row.key, "")
         steps = "encode + decode" if row.key == RECON else f"{row.steps} ({row.sampler.upper()})"
         lines.append(f"| {row.name} | {steps} | {format_value(summary[row.name].get('seconds_per_clip'), 3)} | "
                      f"{format_value(_training_seconds(timings, stage), 1)} / "
@@ -123,6 +129,10 @@ def _s7_table(summary: Mapping[str, Mapping[str, Value]], student: str) -> str:
 def _notes(opts: ExperimentOptions, summary: Mapping[str, Mapping[str, Value]]) -> list[str]:
     plain = {name: {k: v[0] if isinstance(v, tuple) else v for k, v in row.items()} for name, row in summary.items()}
     notes = protocol_notes(plain)
+    trained = [name for name in BASELINES if name in summary]
+    if trained:
+        notes.append(f"{' and '.join(trained)}: trained on this experiment's one dataset ({opts.source}; "
+                     f"training_set = all), not the paper's CORE4D + InterHuman union of Table 2.")
     missing = not_run_rows(opts)
     if missing:
         notes.append("Rows not run: " + "; ".join(f"{name} ({why})" for name, why in missing.items()) + ".")
@@ -136,7 +146,7 @@ def write_experiment_report(opts: ExperimentOptions, timings: Mapping[str, Mappi
     per_row, rows = collect(opts)
     summary = {name: summarize(values) for name, values in per_row.items()}
     student = next((r.name for r in rows if r.key == STUDENT), "")
-    main_rows = [GROUND_TRUTH] + list(dict.fromkeys(r.name for r in rows if r.key in (RECON, TEACHER, STUDENT)))
+    main_rows = [GROUND_TRUTH] + list(dict.fromkeys(r.name for r in rows if r.key in MAIN_STAGES))
     ablations = [student] + list(dict.fromkeys(r.name for r in rows if r.key.startswith(f"{STUDENT}-")))
     s5_names = [student] + [f"Sketch2Colab {n}" for n in S5_ROWS]
     table2 = {n: summary[n] for n in main_rows if n in summary}

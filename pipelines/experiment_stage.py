@@ -5,22 +5,32 @@ process (its output goes to ``EXP/logs/<step>.log``) or, for the VQ-VAE reconstr
 
     synth (built-in data, unless --raw) -> ingest -> storyboard                  EXP/raw, motion, storyboard
     train vqvae -> align -> evaluator                  (once)                    EXP/runs/<stage>
-    per seed s: train teacher -> ctmc -> surrogate -> student (+ retrained ablations)
+    per seed s: train teacher -> ctmc -> surrogate -> student -> the baselines (+ retrained ablations)
                                                                                  EXP/runs/seed-<s>/<stage>
-    reconstruct (VQ-VAE, once); per seed: sample teacher, student, sampling ablations
+    reconstruct (VQ-VAE, once); per seed: sample the baselines, teacher, student, sampling ablations
                                                                                  EXP/generated/[seed-<s>/]<row>
     evaluate each generated folder with the evaluator                            EXP/eval/[seed-<s>/]<row>
     report                                                                       EXP/report.md, plots/
 
-What a seed changes: the training seed of the seeded stages (teacher, ctmc, surrogate, student)
-and the sampling seed. Data, VQ-VAE, aligner and evaluator are shared by every seed (one latent
-space and one evaluator, so rows and seeds are comparable), and the ground-truth and VQ-VAE
-rows are seed-free. Every step resumes: shard stages keep finished shards, training passes
+What a seed changes: the training seed of the seeded stages (teacher, ctmc, surrogate, student,
+the baselines) and the sampling seed. Data, VQ-VAE, aligner and evaluator are shared by every
+seed (one latent space and one evaluator, so rows and seeds are comparable), and the
+ground-truth and VQ-VAE rows are seed-free. Every step resumes: shard stages keep finished shards, training passes
 ``--resume``, sampling keeps finished shards, and a finished evaluation is not redone.
 
 The rows that change the sampler only (Tables S5 / S7, no retraining) are :data:`SAMPLING_ABLATIONS`;
 those that retrain (``--ablations all``) are :data:`RETRAIN_ABLATIONS`. Each maps a row name to
 the ``--set`` overrides that make it: the one place to edit when a switch is renamed.
+
+The Supp. S4.6 baselines of Table 2 / S6 (``--baselines all``, the default) are :data:`BASELINES`:
+row name -> the ``s2c train`` stage that makes it. Per seed, Sketch2Anim-INT freezes that seed's
+teacher as its latent backbone (``sketch2anim_int.backbone_checkpoint``) and samples as the
+teacher does (``--teacher-sampler``: DDPM over every step, 1000 in the paper config);
+RetrievAdapt samples with its tuner's DDIM steps (``retrieval_adapt.model.tuner.steps``). Both
+read the shared VQ-VAE and aligner and are scored by the same evaluator. Their training-set
+variants (Tables S1 / S2, :data:`BASELINE_TRAINING_SETS`) need a CORE4D and an InterHuman folder;
+an experiment ingests one dataset, so they are listed as not run (:func:`not_run_rows`), and
+the baselines' ``training_set = "all"`` is that one dataset.
 """
 
 from __future__ import annotations
@@ -57,9 +67,17 @@ RETRAIN_ABLATIONS: dict[str, tuple[str, ...]] = {
     "S = 4": ("ctmc.model.num_states=4",),
     "S = 5": ("ctmc.model.num_states=5",),
 }
+# Table 2 / S6 baseline rows (Supp. S4.6), in the paper's order: row name -> the `s2c train` stage
+# (also the run, generated and evaluation folder name). Table S6 calls RetrievAdapt the
+# "kNN + DDIM tuner" and Sketch2Anim-INT "DDPM"; the sampler column says so.
+BASELINES: dict[str, str] = {"RetrievAdapt": "retrieval-adapt", "Sketch2Anim-INT": "sketch2anim-int"}
+# Tables S1 / S2: the baselines retrained on one dataset: row suffix -> (`training_set` value, table).
+BASELINE_TRAINING_SETS: dict[str, tuple[str, str]] = {"CORE4D-only": ("core4d", "S1"),
+                                                      "InterHuman-only": ("interhuman", "S2")}
 SHARED_STAGES = ("vqvae", "align", "evaluator")
 SEEDED_STAGES = ("teacher", "ctmc", "surrogate", "student")
-STAGE_KEYS = ("synth", "ingest", "storyboard", *SHARED_STAGES, *SEEDED_STAGES, "sample", "evaluate", "report")
+STAGE_KEYS = ("synth", "ingest", "storyboard", *SHARED_STAGES, *SEEDED_STAGES, *BASELINES.values(), "sample",
+              "evaluate", "report")
 TEACHER, STUDENT, RECON = "teacher", "student", "vqvae-reconstruction"
 
 
@@ -72,13 +90,14 @@ class ExperimentOptions:
         out: the experiment folder.
         seeds: number of seeds (0 .. seeds-1).
         ablations: "none", "sampling" (no retraining) or "all".
+        baselines: "all" (the :data:`BASELINES` rows) or "none".
         stages: stage keys to run (empty: all), from :data:`STAGE_KEYS`.
         raw: a raw dataset root to ingest ("" = the built-in generator into ``out/raw``).
         source: its format (core4d | interhuman).
         clips: sequences the built-in generator writes.
         overrides: ``--set`` overrides passed to every training command.
-        teacher_sampler, teacher_steps: how the teacher samples (DDPM, all its steps, as in the paper;
-            teacher_steps are the DDIM steps).
+        teacher_sampler, teacher_steps: how the teacher and Sketch2Anim-INT sample (DDPM, all their
+            steps, as in the paper; teacher_steps are the DDIM steps).
         student_steps: Heun steps of the student (30 as in the paper).
         samples_per_clip: generations per test storyboard.
         split: the split sampled and evaluated.
@@ -89,6 +108,7 @@ class ExperimentOptions:
     out: Path = Path("experiment")
     seeds: int = 3
     ablations: str = "none"
+    baselines: str = "all"
     stages: tuple[str, ...] = ()
     raw: str = ""
     source: str = "core4d"
@@ -107,6 +127,8 @@ class ExperimentOptions:
                               f"{self.seeds}, {self.clips}, {self.samples_per_clip}, {self.student_steps}")
         if self.ablations not in ("none", "sampling", "all"):
             raise ConfigError(f"--ablations must be none, sampling or all, got {self.ablations!r}")
+        if self.baselines not in ("none", "all"):
+            raise ConfigError(f"--baselines must be none or all, got {self.baselines!r}")
         unknown = sorted(set(self.stages) - set(STAGE_KEYS))
         if unknown:
             raise ConfigError(f"--stages: unknown {unknown}; choose from {', '.join(STAGE_KEYS)}")
@@ -155,9 +177,14 @@ def _slug(name: str) -> str:
 
 def _train_argv(opts: ExperimentOptions, stage: str, out_dir: Path, sets: Sequence[str]) -> list[str]:
     argv = ["train", stage, "--config", opts.config, "--device", opts.device]
-    for item in [*opts.overrides, *sets, f"{stage}.train.out_dir={out_dir}"]:
+    for item in [*opts.overrides, *sets, f"{_table(stage)}.train.out_dir={out_dir}"]:
         argv += ["--set", item]
     return argv + ["--resume"]
+
+
+def _table(stage: str) -> str:
+    """The config table of a ``s2c train`` stage (``sketch2anim-int`` -> ``sketch2anim_int``)."""
+    return stage.replace("-", "_")
 
 
 def _split_overrides(sets: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -175,10 +202,23 @@ def sampling_rows(opts: ExperimentOptions) -> dict[str, tuple[str, ...]]:
     return {name: sets for name, sets in SAMPLING_ABLATIONS.items() if sets is not None}
 
 
+def baseline_rows(opts: ExperimentOptions) -> dict[str, str]:
+    """The :data:`BASELINES` rows this run makes (``--baselines``)."""
+    return dict(BASELINES) if opts.baselines == "all" else {}
+
+
 def not_run_rows(opts: ExperimentOptions) -> dict[str, str]:
-    """Rows of Tables S5 / S7 this run leaves out, with the reason (written into report.md)."""
-    out = {name: "no sampling-time switch in the sampler yet" for name, sets in SAMPLING_ABLATIONS.items()
-           if sets is None and opts.ablations != "none"}
+    """Rows of Tables 2 / S1 / S2 / S5 / S7 this run leaves out, with the reason (written into report.md)."""
+    out = {name: "run with --baselines all" for name in BASELINES if opts.baselines == "none"}
+    # an experiment ingests one dataset: the switch has no second folder to leave out or pick
+    for suffix, (value, table) in BASELINE_TRAINING_SETS.items():
+        for name in BASELINES:
+            why = (f"with one dataset it equals the {name} row (all = that dataset)" if value == opts.source
+                   else f"needs {value} data next to the {opts.source} folder")
+            out[f"{name} ({suffix})"] = (f"Table {table}, training_set = {value}: {why}; this experiment "
+                                         f"ingests one dataset ({opts.source})")
+    out.update({name: "no sampling-time switch in the sampler yet" for name, sets in SAMPLING_ABLATIONS.items()
+                if sets is None and opts.ablations != "none"})
     if opts.ablations != "all":
         for name, sets in RETRAIN_ABLATIONS.items():
             what = "the CTMC and the student" if _split_overrides(sets)[0] else "the student"
@@ -214,7 +254,7 @@ def _ctmc_states(opts: ExperimentOptions, ctmc_sets: Sequence[str] = ()) -> int:
 
 
 def training_steps(opts: ExperimentOptions) -> list[Step]:
-    """The shared stages once, then the seeded stages per seed (with the retrained ablations)."""
+    """The shared stages once, then per seed the seeded stages, the baselines and the retrained ablations."""
     p = _layout(opts)
     data = [f"data.motion_dir={p['motion']}", f"data.storyboard_dir={p['storyboard']}"]
     shared = {s: p["runs"] / s for s in SHARED_STAGES}
@@ -227,10 +267,10 @@ def training_steps(opts: ExperimentOptions) -> list[Step]:
                   _train_argv(opts, "evaluator", shared["evaluator"], data))]
     for seed in range(opts.seeds):
         runs = p["runs"] / f"seed-{seed}"
-        seeded = data + [f"{s}.train.seed={seed}" for s in SEEDED_STAGES]
+        seeded = data + [f"{_table(s)}.train.seed={seed}" for s in (*SEEDED_STAGES, *baseline_rows(opts).values())]
 
         def train(stage: str, out_dir: Path, what: str, extra: Sequence[str] = ()) -> Step:
-            sets = seeded + [f"{stage}.{f}" for f in frozen] + list(extra)
+            sets = seeded + [f"{_table(stage)}.{f}" for f in frozen] + list(extra)
             return Step(f"train {out_dir.name} (seed {seed})", stage, what, out_dir,
                         _train_argv(opts, stage, out_dir, sets))
 
@@ -241,6 +281,10 @@ def training_steps(opts: ExperimentOptions) -> list[Step]:
                   train("ctmc", runs / "ctmc", "train the CTMC phase scheduler"),
                   train("surrogate", runs / "surrogate", "train the Jacobian surrogate"),
                   train("student", runs / STUDENT, "distil the rectified-flow student", student_sets)]
+        backbone = [f"sketch2anim_int.backbone_checkpoint={runs / TEACHER}"]  # this seed's teacher, frozen
+        for name, stage in baseline_rows(opts).items():
+            steps.append(train(stage, runs / stage, f"train the {name} baseline",
+                               backbone if stage == "sketch2anim-int" else ()))
         for name, sets in retrain_rows(opts).items():
             ctmc_sets, own = _split_overrides(sets)
             ctmc_dir = runs / "ctmc"
@@ -248,24 +292,30 @@ def training_steps(opts: ExperimentOptions) -> list[Step]:
                 ctmc_dir = runs / f"ctmc-{_slug(name)}"
                 steps.append(train("ctmc", ctmc_dir, f"train the CTMC for {name}", ctmc_sets))
             extra = [s for s in student_sets if not s.startswith(("student.ctmc_checkpoint=", "student.model.num_"))]
-            extra += [f"student.ctmc_checkpoint={ctmc_dir}", f"student.model.num_phases={_ctmc_states(opts, ctmc_sets)}"]
-            extra += own
+            extra += [f"student.ctmc_checkpoint={ctmc_dir}",
+                      f"student.model.num_phases={_ctmc_states(opts, ctmc_sets)}", *own]
             steps.append(train("student", runs / f"student-{_slug(name)}", f"train the student {name}", extra))
     return steps
 
 
 def generated_rows(opts: ExperimentOptions) -> list[Row]:
-    """The generated rows in table order: VQ-VAE reconstruction, then per seed teacher, student, ablations."""
+    """The generated rows in table order: VQ-VAE reconstruction, then per seed the baselines, teacher,
+    student, ablations."""
     from sketch2colab.pipelines.training.experiment import load_experiment
 
     p = _layout(opts)
-    ddpm = load_experiment(opts.config, opts.overrides).teacher.diffusion.num_steps  # DDPM runs every step
+    config = load_experiment(opts.config, opts.overrides)
+    ddpm = config.teacher.diffusion.num_steps  # DDPM runs every step (Sketch2Anim-INT: its backbone's schedule)
     teacher_steps = opts.teacher_steps if opts.teacher_sampler == "ddim" else ddpm
     teacher = f"{opts.teacher_sampler.upper()}-{teacher_steps}"
     rows = [Row("VQ-VAE reconstruction", RECON, p["generated"] / RECON, p["eval"] / RECON, None,
                 p["runs"] / "vqvae", "vqvae", 0)]
     for seed in range(opts.seeds):
         runs, gen, ev = p["runs"] / f"seed-{seed}", p["generated"] / f"seed-{seed}", p["eval"] / f"seed-{seed}"
+        for name, stage in baseline_rows(opts).items():
+            sampler, steps = ((opts.teacher_sampler, teacher_steps) if stage == "sketch2anim-int"
+                              else ("ddim", config.retrieval_adapt.model.tuner.steps))
+            rows.append(Row(name, stage, gen / stage, ev / stage, seed, runs / stage, sampler, steps))
         rows.append(Row(f"COLLAGE teacher ({teacher})", TEACHER, gen / TEACHER, ev / TEACHER, seed, runs / TEACHER,
                         opts.teacher_sampler, teacher_steps))
         full = f"Sketch2Colab student (Heun-{opts.student_steps}, guided)"
@@ -298,7 +348,7 @@ def sample_and_evaluate_steps(opts: ExperimentOptions) -> list[Step]:
                     str(row.generated), "--split", opts.split, "--sampler", row.sampler, "--seed", str(row.seed),
                     "--samples-per-clip", str(opts.samples_per_clip), "--device", opts.device]
             argv += [] if row.sampler == "ddpm" else ["--steps", str(row.steps)]
-            name = row.name[len("Sketch2Colab "):]
+            name = row.name[len("Sketch2Colab "):] if row.name.startswith("Sketch2Colab ") else ""
             for item in ablation_sets.get(name, ()):
                 argv += ["--set", item]
             steps.append(Step(f"sample {row.key}{tag}", "sample", f"sample {row.name}", row.generated, argv))

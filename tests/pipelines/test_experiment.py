@@ -1,5 +1,5 @@
-"""`s2c experiment` end to end on tiny widths and a few steps: every stage, every column, resume,
-the ablation switches, mean ± std over seeds, and bad options."""
+"""`s2c experiment` end to end on tiny widths and a few steps: every stage, every column, the
+baseline rows, resume, the ablation and baseline switches, mean ± std over seeds, and bad options."""
 
 from __future__ import annotations
 
@@ -17,8 +17,9 @@ from sketch2colab.datasets.shard_folder import list_shards
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS
 from sketch2colab.pipelines.experiment_report import S5_ROWS, S7_ROWS, summarize
-from sketch2colab.pipelines.experiment_stage import (RETRAIN_ABLATIONS, SAMPLING_ABLATIONS, ExperimentOptions,
-                                                     build_plan)
+from sketch2colab.pipelines.experiment_stage import (BASELINES, RETRAIN_ABLATIONS, SAMPLING_ABLATIONS,
+                                                     ExperimentOptions, build_plan, generated_rows)
+from sketch2colab.pipelines.training import harness
 
 # Tiny widths and 2 steps per stage: the chain, not the quality (benchmarks/paper_table.py).
 TINY = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebook_sizes=[32, 32]",
@@ -32,8 +33,14 @@ TINY = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebo
         "ctmc.train.warmup_steps=2", "ctmc.stats_batches=2", "surrogate.model.rank=4", "surrogate.model.groups=4",
         "surrogate.train.batch_size=4", "surrogate.train.warmup_steps=2", "surrogate.num_probes=2",
         "evaluator.model.width=32", "evaluator.model.layers=1", "evaluator.model.heads=2",
-        "evaluator.model.embed_dim=16", "evaluator.train.warmup_steps=2"]
-STEPS = [f"{s}.train.{k}=2" for s in ("vqvae", "align", "teacher", "ctmc", "surrogate", "student", "evaluator")
+        "evaluator.model.embed_dim=16", "evaluator.train.warmup_steps=2",
+        "sketch2anim_int.model.control_dim=16", "sketch2anim_int.train.batch_size=8",
+        "sketch2anim_int.train.warmup_steps=2", "retrieval_adapt.model.encoder.width=32",
+        "retrieval_adapt.model.encoder.layers=1", "retrieval_adapt.model.encoder.heads=2",
+        "retrieval_adapt.model.tuner.widths=[16, 24]", "retrieval_adapt.model.tuner.time_dim=16",
+        "retrieval_adapt.train.batch_size=8", "retrieval_adapt.train.warmup_steps=2"]
+STEPS = [f"{s}.train.{k}=2" for s in ("vqvae", "align", "teacher", "ctmc", "surrogate", "student", "evaluator",
+                                      "sketch2anim_int", "retrieval_adapt")
          for k in ("steps", "eval_every", "checkpoint_every", "log_every")]
 
 
@@ -70,8 +77,8 @@ def test_experiment_writes_every_table_and_column(experiment):
     header, rows = table2[0], table2[1:]
     assert header[1:] == [h + (f" ({u})" if u else "") for _, h, u in COLUMNS]
     names = [r[0] for r in rows]
-    assert names == ["ground truth", "VQ-VAE reconstruction", "COLLAGE teacher (DDIM-2)",
-                     "Sketch2Colab student (Heun-2, guided)"]
+    assert names == ["ground truth", "VQ-VAE reconstruction", "RetrievAdapt", "Sketch2Anim-INT",
+                     "COLLAGE teacher (DDIM-2)", "Sketch2Colab student (Heun-2, guided)"]
     for row in rows:  # every column filled: a number, never "–"
         assert all(re.fullmatch(r"-?\d+(\.\d+)?", cell) for cell in row[1:]), row
     variants = [r[0] for r in _table(report, "Table S5")[1:]]
@@ -79,11 +86,24 @@ def test_experiment_writes_every_table_and_column(experiment):
     s6 = _table(report, "Table S6")
     assert s6[0][1:4] == ["Sampler steps", "Inf. time (s / clip, this machine)",
                           "Train time (s wall / s CPU, this machine)"]
-    assert [r[1] for r in s6[1:]] == ["encode + decode", "2 (DDIM)", "2 (HEUN)"]
+    assert [r[0] for r in s6[1:]] == names[1:]
+    # RetrievAdapt: the tiny config's tuner.steps; Sketch2Anim-INT samples as the teacher (DDIM-2 here)
+    assert [r[1] for r in s6[1:]] == ["encode + decode", "5 (DDIM)", "2 (DDIM)", "2 (DDIM)", "2 (HEUN)"]
+    for row in s6[2:4]:  # the baselines: seconds per clip and training seconds measured in this run
+        seconds = float(row[2])
+        wall, cpu = (float(x) for x in re.fullmatch(r"(\S+) / (\S+)(?: \(.*\))?", row[3]).groups())
+        assert seconds > 0 and wall > 0 and cpu > 0, row
+    assert s6[3][3].endswith("(controls only; frozen backbone: the teacher)")
     assert [r[0] for r in _table(report, "Table S7")[1:]] == ["3 (A/C/H)", "3 (A/C/H) w/o π-gate"]
     further = _table(report, "Further figures")[0]
     assert {"Diversity →", "MModality ↑", "FMD ↓", "Contact F1 ↑"} <= set(further)
-    assert "Rows not run: w/o CTMC (retrains the student" in report  # listed, not silently missing
+    assert "Rows not run: " in report and "; w/o CTMC (retrains the student" in report  # listed, not missing
+    for name in BASELINES:  # Tables S1 / S2 need a second dataset
+        assert f"{name} (CORE4D-only) (Table S1, training_set = core4d: with one dataset it equals the {name} row " \
+               f"(all = that dataset); this experiment ingests one dataset (core4d))" in report
+        assert f"{name} (InterHuman-only) (Table S2, training_set = interhuman: needs interhuman data next to " \
+               f"the core4d folder; this" in report
+    assert "RetrievAdapt and Sketch2Anim-INT: trained on this experiment's one dataset (core4d" in report
     assert (out / "plots" / "error_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "Energy vs solver step: not recorded" in report
     assert len(EXTRA_COLUMNS) and (out / "metrics.csv").read_text().startswith("method,")
@@ -97,6 +117,27 @@ def test_experiment_prints_one_progress_line_per_stage(experiment):
     assert all(" -> " in line and re.search(r"elapsed \d+ s\)$", line) for line in lines)
     timings = json.loads((out / "timings.json").read_text())
     assert timings["train teacher (seed 0)"]["wall_s"] > 0
+
+
+def test_baseline_rows_sample_the_test_split_with_their_own_runs(experiment):
+    out = experiment[0]
+    seed = out / "runs" / "seed-0"
+    refs = {c.clip_id for c in load_motion_folder(out / "motion", "test")}
+    for stage, made in (("sketch2anim-int", ("ddim", 2)), ("retrieval-adapt", ("ddim", 5))):
+        info = json.loads((harness.latest_checkpoint(seed / stage) / "config.json").read_text())
+        assert info["stage"] == stage and info["train"]["steps"] == 2 and info["train"]["seed"] == 0
+        teacher = json.loads((harness.latest_checkpoint(seed / "teacher") / "config.json").read_text())
+        assert all(info[k] == teacher[k] for k in ("vqvae_fingerprint", "align_fingerprint"))  # the shared runs
+        folder = out / "generated" / "seed-0" / stage
+        records = list(load_generation_records(folder))
+        assert {(r.sampler, r.steps) for r in records} == {made}
+        assert sorted(r.reference_clip_id for r in records) == sorted(refs)
+        assert all(np.isfinite(c.positions).all() for c in load_motion_folder(folder, "test"))
+        metrics = json.loads((out / "eval" / "seed-0" / stage / "metrics.json").read_text())["aggregate"]
+        name = next(n for n, s in BASELINES.items() if s == stage)
+        assert np.isfinite(metrics[name]["key_2d"]) and np.isfinite(metrics[name]["traj_2d"])
+    backbone = json.loads((harness.latest_checkpoint(seed / "sketch2anim-int") / "config.json").read_text())
+    assert backbone["backbone_checkpoint"] == str(harness.latest_checkpoint(seed / "teacher").resolve())
 
 
 def test_the_reconstruction_row_is_a_generated_folder_of_the_test_clips(experiment, training_chain):
@@ -128,12 +169,14 @@ def test_sampling_ablations_are_recorded_in_the_generated_folders(experiment):
 
 def test_experiment_rerun_resumes_without_redoing_work(experiment, capsys):
     out, argv, _, _ = experiment
-    shards = {p: p.read_bytes() for p in list_shards(out / "generated" / "seed-0" / "student")}
+    folders = [out / "generated" / "seed-0" / row for row in ("student", *BASELINES.values())]
+    shards = {p: p.read_bytes() for f in folders for p in list_shards(f)}
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    assert printed.count("(done before;") >= 5  # the evaluations (and the built-in data) are kept
-    assert {p: p.read_bytes() for p in list_shards(out / "generated" / "seed-0" / "student")} == shards
-    assert "already at step 2 of 2; nothing to train" in (out / "logs" / "train-teacher-seed-0.log").read_text()
+    assert printed.count("(done before;") >= 7  # the evaluations (and the built-in data) are kept
+    assert {p: p.read_bytes() for f in folders for p in list_shards(f)} == shards
+    for log in ("train-teacher-seed-0", "train-sketch2anim-int-seed-0", "train-retrieval-adapt-seed-0"):
+        assert "already at step 2 of 2; nothing to train" in (out / "logs" / f"{log}.log").read_text(), log
 
 
 def test_seeds_summarize_as_mean_and_sample_std():
@@ -145,7 +188,8 @@ def test_seeds_summarize_as_mean_and_sample_std():
 
 
 def test_experiment_bad_options_exit_2(tmp_path, capsys):
-    for extra, message in ((["--stages", "bogus"], "bogus"), (["--seeds", "0"], ">= 1")):
+    for extra, message in ((["--stages", "bogus"], "bogus"), (["--seeds", "0"], ">= 1"),
+                           (["--baselines", "some"], "--baselines")):
         capsys.readouterr()
         assert main(["experiment", "--out", str(tmp_path / "e"), *extra]) == 2
         err = capsys.readouterr().err.strip()
@@ -169,10 +213,37 @@ def test_all_ablations_retrain_the_student_and_the_ctmc_where_they_say(tmp_path)
     s2 = next(s for s in students if s.name == "train student-s-2 (seed 0)")
     ctmc_dir = tmp_path / "runs" / "seed-0" / "ctmc-s-2"
     assert f"student.ctmc_checkpoint={ctmc_dir}" in s2.argv
+    # the student's phase fields match the S of the CTMC it is given (tiny config: S = 3)
+    assert [a for a in s2.argv if a.startswith("student.model.num_phases=")] == ["student.model.num_phases=2"]
+    full = next(s for s in plan if s.name == "train student (seed 0)")
+    assert "student.model.num_phases=3" in full.argv
     ctmc = next(s for s in plan if s.out == ctmc_dir)
     assert "ctmc.model.num_states=2" in ctmc.argv and ctmc.argv[1] == "ctmc"
     rows = [s for s in plan if s.stage == "evaluate"]
-    assert len(rows) == 1 + 2 * (2 + len(SAMPLING_ABLATIONS) + len(RETRAIN_ABLATIONS))
+    assert len(rows) == 1 + 2 * (2 + len(BASELINES) + len(SAMPLING_ABLATIONS) + len(RETRAIN_ABLATIONS))
+
+
+def test_baselines_train_per_seed_on_that_seeds_teacher_and_sample_like_the_paper(tmp_path):
+    opts = ExperimentOptions(config="tiny", out=tmp_path, seeds=2)
+    plan = {s.name: s for s in build_plan(opts)}
+    runs = tmp_path / "runs"
+    for seed in (0, 1):
+        s2a, ra = plan[f"train sketch2anim-int (seed {seed})"], plan[f"train retrieval-adapt (seed {seed})"]
+        assert s2a.argv[:2] == ["train", "sketch2anim-int"] and ra.argv[:2] == ["train", "retrieval-adapt"]
+        assert f"sketch2anim_int.backbone_checkpoint={runs / f'seed-{seed}' / 'teacher'}" in s2a.argv
+        for step, table in ((s2a, "sketch2anim_int"), (ra, "retrieval_adapt")):
+            assert {f"{table}.vqvae_checkpoint={runs / 'vqvae'}", f"{table}.align_checkpoint={runs / 'align'}",
+                    f"{table}.train.seed={seed}", f"{table}.train.out_dir={step.out}"} <= set(step.argv)
+        names = list(plan)  # after the seed's teacher, before its rows are sampled
+        assert names.index(f"train teacher (seed {seed})") < names.index(s2a.name) < names.index(
+            f"sample sketch2anim-int (seed {seed})")
+    rows = {(r.name, r.seed): r for r in generated_rows(opts)}
+    assert (rows["Sketch2Anim-INT", 1].sampler, rows["Sketch2Anim-INT", 1].steps) == ("ddpm", 1000)
+    assert (rows["RetrievAdapt", 1].sampler, rows["RetrievAdapt", 1].steps) == ("ddim", 5)
+    assert "--steps" not in plan["sample sketch2anim-int (seed 1)"].argv  # DDPM: every step of its schedule
+    none = ExperimentOptions(config="tiny", out=tmp_path, seeds=2, baselines="none")
+    assert not [s for s in build_plan(none) if s.stage in BASELINES.values() or "RetrievAdapt" in s.what]
+    assert {r.name for r in generated_rows(none)}.isdisjoint(BASELINES)
 
 
 @pytest.mark.slow
