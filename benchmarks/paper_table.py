@@ -1,6 +1,7 @@
 """Table 2 on the built-in CORE4D-format data with the tiny config, within a CPU budget (issue 10 §4).
 
-Wraps ``s2c experiment --config tiny --ablations sampling`` on the built-in generator's CORE4D
+Wraps ``s2c experiment --config tiny --ablations sampling`` (with its default ``--baselines all``:
+the RetrievAdapt and Sketch2Anim-INT rows of Supp. S4.6) on the built-in generator's CORE4D
 format and prints the Table 2 block of its report, then the issue's two checks, each against
 its baseline measured in the same run, as a ratio:
 
@@ -10,11 +11,13 @@ its baseline measured in the same run, as a ratio:
    Penetration: the target is w/o energy worse (higher) on both.
 
 The budget. ``--minutes`` (default 60) is split over the training stages by
-:data:`BUDGET_SHARES` and passed to each as ``<stage>.train.max_minutes`` on the CPU clock
+:data:`BUDGET_SHARES` (0.8 of it in all, the baselines' 0.10 taken from the VQ-VAE, teacher and
+student, which had 0.66 before the baselines were in the experiment) and passed to each as
+``<table>.train.max_minutes`` on the CPU clock
 (``max_minutes_clock = "cpu"``: this process's CPU time in the training loop, which the other
 processes of a shared machine do not eat into; ``--clock wall`` for wall clock). The tiny
-config's ``steps`` stay the upper bound, so a short budget stops the cosine schedule early. The rest of the budget is left for data, sampling (the teacher's
-DDPM-1000 on every test clip) and evaluation, which are not capped. The script prints the wall
+config's ``steps`` stay the upper bound, so a short budget stops the cosine schedule early. The rest of the budget (0.2) is left for data, sampling (DDPM-1000 on every test clip twice:
+the teacher and Sketch2Anim-INT) and evaluation, which are not capped. The script prints the wall
 and CPU seconds it took (``time.process_time``: the machine may be shared).
 
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/paper_table.py [--minutes 60] [--clock cpu|wall] [--seeds 1]
@@ -37,11 +40,13 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-# Share of --minutes each training stage may use (the seeded stages share theirs over seeds);
-# what is left (0.2) covers data, sampling and evaluation.
-BUDGET_SHARES = {"vqvae": 0.20, "align": 0.04, "evaluator": 0.04, "teacher": 0.24, "ctmc": 0.03,
-                 "surrogate": 0.03, "student": 0.22}
-SEEDED = ("teacher", "ctmc", "surrogate", "student")
+# Share of --minutes each training stage may use, by config table (the seeded stages, the baselines
+# included, share theirs over seeds); the shares sum to 0.8, what is left (0.2) covers data,
+# sampling and evaluation. Sketch2Anim-INT trains only its controls on the teacher's frozen U-Net
+# and RetrievAdapt is small (encoder, window tuner, velocity MLP), so they get 0.05 each.
+BUDGET_SHARES = {"vqvae": 0.18, "align": 0.04, "evaluator": 0.04, "teacher": 0.21, "ctmc": 0.03,
+                 "surrogate": 0.03, "student": 0.17, "sketch2anim_int": 0.05, "retrieval_adapt": 0.05}
+SEEDED = ("teacher", "ctmc", "surrogate", "student", "sketch2anim_int", "retrieval_adapt")
 TEACHER_ROW, RECON_ROW, NO_ENERGY = "COLLAGE teacher (DDPM-1000)", "VQ-VAE reconstruction", "Sketch2Colab w/o energy"
 DIVERGED = 100.0  # a baseline this many times the VQ-VAE ceiling has diverged
 
