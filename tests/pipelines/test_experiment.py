@@ -255,7 +255,9 @@ def test_experiment_with_every_ablation_fills_tables_s5_and_s7(training_chain, t
     assert variants == ["(full) (Heun-2, guided)", *S5_ROWS]
     assert [r[0] for r in _table(report, "Table S7")[1:]] == ["No CTMC", "3 (A/C/H)", "3 (A/C/H) w/o π-gate",
                                                               "2", "4", "5"]
-    assert "Rows not run" not in report
+    not_run = report.split("Rows not run: ")[1].split("\n")[0]
+    ran = [*RETRAIN_ABLATIONS, *(name for name, sets in SAMPLING_ABLATIONS.items() if sets)]
+    assert not [name for name in ran if f"{name} (" in not_run], not_run  # only Tables S1 / S2 are left
 
 
 def test_plots_draw_the_reliability_diagram_when_occupancies_are_recorded(training_chain, tmp_path):
