@@ -60,7 +60,8 @@ def _plan(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
         raise S2CError("--clips, --workers and every --*-steps must be >= 1")
     from sketch2colab.pipelines.training.experiment import load_experiment
 
-    frames = load_experiment(args.config).data.clip_frames  # N: the clips align and later stages train on
+    config = load_experiment(args.config)
+    frames = config.data.clip_frames  # N: the clips align and later stages train on
     raw, motion, sb, runs = out / "raw", out / "motion", out / "storyboard", out / "runs"
     data = [f"data.motion_dir={motion / 'core4d'}", f"data.storyboard_dir={sb / 'core4d'}"]
 
@@ -98,6 +99,7 @@ def _plan(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
     frozen = {stage: [f"{stage}.vqvae_checkpoint={runs / 'vqvae'}", f"{stage}.align_checkpoint={runs / 'align'}"]
               for stage in FROZEN_STAGES}
     frozen["student"] += [f"student.{name}_checkpoint={runs / name}" for name in ("teacher", "ctmc", "surrogate")]
+    frozen["student"].append(f"student.model.num_phases={config.ctmc.model.num_states}")  # S of its CTMC (S44)
     titles = {"teacher": "train the diffusion teacher", "ctmc": "train the CTMC phase scheduler",
               "surrogate": "train the Jacobian surrogate", "student": "distil the rectified-flow student",
               "evaluator": "train the text-motion evaluator (for FID, R-Precision, MM Dist)"}
