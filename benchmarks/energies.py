@@ -6,8 +6,8 @@ What it does, in one run:
    ``s2c ingest`` (120-frame windows, object table with 32³ SDF grids) -> the storyboard
    synthesis of Supp. S4.1 for every batch entry (its own seed, so every entry has its own
    drawn strokes). The batch (``--clips``, default 64) cycles through the ingested windows:
-   2 humans × 120 frames × 1 object each, 3, 4 or 5 keyframes (``frames_per_keyframe`` 40,
-   30, 24 in turn), 6 trajectory joints per human drawn as 1–3 strokes (the storyboard
+   2 humans × 120 frames × 1 object each, 3, 4 or 5 keyframes in turn (``keyframes.num_keyframes`` = (K, K)),
+   8 trajectory joints per human drawn as 1–3 strokes (the storyboard
    defaults otherwise).
    * Targets: ``build_guidance_targets`` (the library's builder, as the guided sampler uses
      it: contact windows from the storyboard's events, spacing pairs, 256 surface samples per
@@ -68,7 +68,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from energies_reference import prepare_reference, reference_forward_backward  # noqa: E402
 
 MOTION = ("positions", "rotations_6d", "object_poses", "object_anchors")
-FRAMES_PER_KEYFRAME = (40.0, 30.0, 24.0)
+KEYFRAME_COUNTS = (3, 4, 5)
 W_CNT, W_HOLD = E.gate_parameter(1.0), E.gate_parameter(0.5)
 
 
@@ -98,8 +98,8 @@ def batch_inputs(clips: list[MotionClip], objects: dict[str, ObjectRecord],
     """Storyboards per entry (own seed, K = 3, 4, 5 in turn) -> targets with lifted proxies."""
     boards = []
     for i, clip in enumerate(clips):
-        per_keyframe = FRAMES_PER_KEYFRAME[i % len(FRAMES_PER_KEYFRAME)]
-        config = StoryboardConfig.from_dict({"keyframes": {"frames_per_keyframe": per_keyframe}})
+        k = KEYFRAME_COUNTS[i % len(KEYFRAME_COUNTS)]
+        config = StoryboardConfig.from_dict({"keyframes": {"num_keyframes": [k, k]}})
         boards.append(synthesize_storyboard(clip, {n: objects[n].asset for n in clip.object_names},
                                             config, seed=i))
     targets = E.build_guidance_targets(boards, objects, [c.object_names for c in clips],
