@@ -158,7 +158,7 @@ def test_the_phase_2_loss_is_s55_with_the_configured_weights(runs):
     expected = (p["rf"] + o.lambda_distill * p["distill"] + o.lambda_lyap * p["lyap"] + o.lambda_ctmc * p["ctmc"]
                 + o.lambda_lat * p["lat"] + o.lambda_consist * p["consist"] + p["er"]
                 + o.lambda_potential * p["potential"])  # Eq. (S55), plus V_ψ's energy matching
-    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    assert float(loss.detach()) == pytest.approx(expected, rel=1e-5)
     er = sum(getattr(o.energy_surrogates, k) * p[f"er_{k}"] for k in ("key_2d", "key_3d", "tr_2d", "tr_3d",
                                                                        "contact", "contact_distance", "penetration"))
     assert p["er"] == pytest.approx(er, rel=1e-5)
