@@ -34,13 +34,12 @@ from sketch2colab.models.baselines.sketch2anim import Sketch2AnimConfig, Sketch2
 from sketch2colab.models.decoder_api import checkpoint_folder
 from sketch2colab.models.denoiser import DenoiserConfig, build_conditions
 from sketch2colab.models.diffusion import VPConfig
-from sketch2colab.models.teacher import masked_mse
 from sketch2colab.pipelines.config import config_from_dict, config_to_dict
 from sketch2colab.pipelines.training.baseline_data import select_training_set
 from sketch2colab.pipelines.training.data import DataConfig
 from sketch2colab.pipelines.training.generation_data import FrozenInputs, storyboard_loader
 from sketch2colab.pipelines.training.harness import TrainConfig
-from sketch2colab.pipelines.training.stage_teacher import EVAL_TAUS
+from sketch2colab.pipelines.training.stage_teacher import eps_mse_own_shuffled_none
 
 NAME = "sketch2anim-int"
 
@@ -127,23 +126,7 @@ class Sketch2AnimStage:
 
     @torch.no_grad()
     def evaluate(self, model: nn.Module, loader: DataLoader) -> dict[str, float]:
-        net = _unwrap(model)
-        device = next(net.parameters()).device
-        sums = {"eps_mse": 0.0, "eps_mse_shuffled": 0.0, "eps_mse_backbone": 0.0}
-        count, gen = 0, torch.Generator().manual_seed(1234)
-        for batch in loader:
-            batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-            z0, cond = self._inputs(batch, device)
-            mask, b = batch["entity_mask"], z0.shape[0]
-            rolled = cond.select(torch.roll(torch.arange(b, device=device), 1))
-            for tau_value in EVAL_TAUS:
-                noise = torch.randn(z0.shape, generator=gen).to(device)
-                tau = torch.full((b,), tau_value, device=device)
-                z = net.schedule.add_noise(z0, noise, tau).float() * mask[:, None, :, None]
-                for key, c in (("eps_mse", cond), ("eps_mse_shuffled", rolled), ("eps_mse_backbone", None)):
-                    sums[key] += float(masked_mse(net.eps(z, tau, c, mask), noise, mask)) * b
-            count += b * len(EVAL_TAUS)
-        return {k: v / count for k, v in sums.items()} if count else {}
+        return eps_mse_own_shuffled_none(_unwrap(model), loader, self._inputs, "eps_mse_backbone")
 
     @staticmethod
     def describe(metrics: dict[str, float]) -> str:

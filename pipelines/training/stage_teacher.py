@@ -83,24 +83,7 @@ class TeacherStage:
 
     @torch.no_grad()
     def evaluate(self, model: nn.Module, loader: DataLoader) -> dict[str, float]:
-        teacher = _unwrap(model)
-        device = next(teacher.parameters()).device
-        sums = {"eps_mse": 0.0, "eps_mse_shuffled": 0.0, "eps_mse_uncond": 0.0}
-        count = 0
-        gen = torch.Generator().manual_seed(1234)
-        for batch in loader:
-            batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-            z0, cond = self._inputs(batch, device)
-            mask, b = batch["entity_mask"], z0.shape[0]
-            rolled = cond.select(torch.roll(torch.arange(b, device=device), 1))
-            for tau_value in EVAL_TAUS:
-                noise = torch.randn(z0.shape, generator=gen).to(device)
-                tau = torch.full((b,), tau_value, device=device)
-                z = teacher.schedule.add_noise(z0, noise, tau).float() * mask[:, None, :, None]
-                for key, c in (("eps_mse", cond), ("eps_mse_shuffled", rolled), ("eps_mse_uncond", None)):
-                    sums[key] += float(masked_mse(teacher.eps(z, tau, c, mask), noise, mask)) * b
-            count += b * len(EVAL_TAUS)
-        return {k: v / max(count, 1) for k, v in sums.items()} if count else {}
+        return eps_mse_own_shuffled_none(_unwrap(model), loader, self._inputs)
 
     @staticmethod
     def describe(metrics: dict[str, float]) -> str:
@@ -116,6 +99,30 @@ class TeacherStage:
             "train": config_to_dict(self.train), "oracle_conditions": self.config.oracle_conditions,
             **self.frozen.describe()})
 
+
+
+def eps_mse_own_shuffled_none(net: nn.Module, loader: DataLoader, inputs, none_key: str = "eps_mse_uncond"
+                              ) -> dict[str, float]:
+    """Val ε-MSE of an ε-predicting ``net`` (``net.schedule``, ``net.eps``) at :data:`EVAL_TAUS`
+    with fixed noise: with each clip's own conditions (``eps_mse``), the batch's conditions
+    rolled by one clip (``eps_mse_shuffled``) and none (``none_key``). ``inputs(batch, device)``
+    gives (z0, conditions). Shared by the teacher and the Sketch2Anim-INT baseline."""
+    device = next(net.parameters()).device
+    sums = {"eps_mse": 0.0, "eps_mse_shuffled": 0.0, none_key: 0.0}
+    count, gen = 0, torch.Generator().manual_seed(1234)
+    for batch in loader:
+        batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        z0, cond = inputs(batch, device)
+        mask, b = batch["entity_mask"], z0.shape[0]
+        rolled = cond.select(torch.roll(torch.arange(b, device=device), 1))
+        for tau_value in EVAL_TAUS:
+            noise = torch.randn(z0.shape, generator=gen).to(device)
+            tau = torch.full((b,), tau_value, device=device)
+            z = net.schedule.add_noise(z0, noise, tau).float() * mask[:, None, :, None]
+            for key, c in (("eps_mse", cond), ("eps_mse_shuffled", rolled), (none_key, None)):
+                sums[key] += float(masked_mse(net.eps(z, tau, c, mask), noise, mask)) * b
+        count += b * len(EVAL_TAUS)
+    return {k: v / count for k, v in sums.items()} if count else {}
 
 def _unwrap(model: nn.Module) -> nn.Module:
     return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
