@@ -3,8 +3,11 @@ baselines next to ours, measured in the same run (issue 11).
 
 Builds (or reuses, under ``--out``) tiny-config runs on the built-in CORE4D-format data —
 VQ-VAE, aligner, teacher, Sketch2Anim-INT, RetrievAdapt and the student — each trained for a
-few steps only: the time a sampler takes does not depend on how well its weights are trained,
-only on the model sizes (``configs/tiny.toml``'s) and the number of solver steps. Then samples
+few steps only: the DDPM and DDIM samplers' time does not depend on how well their weights are
+trained, only on the model sizes (``configs/tiny.toml``'s) and the number of solver steps. The
+guided student's does: its energies cost more when a barely trained decoder collapses the two
+people onto each other (``sampler_speed.py --vqvae-steps`` trains the VQ-VAE longer for that
+reason), so this script overstates the student's seconds and understates its ratios. Then samples
 the same ``--clips`` test storyboards one clip at a time with each method's own sampler:
 
     Sketch2Anim-INT   DDPM, 1000 steps            (S4.6)
