@@ -39,7 +39,7 @@ import torch  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from teacher_fit import build_data  # noqa: E402
 
-from sketch2colab.datasets.motion_shards import load_motion_folder  # noqa: E402
+from sketch2colab.datasets.motion_shards import load_motion_folder, load_motion_objects  # noqa: E402
 from sketch2colab.pipelines.evaluation.clip_metrics import clip_metrics, mean_metrics  # noqa: E402
 from sketch2colab.pipelines.generators import load_generator  # noqa: E402
 from sketch2colab.pipelines.sample_stage import SampleConfig, sample_storyboards  # noqa: E402
@@ -88,14 +88,14 @@ def train_for_cpu(out: Path, stage: str, name: str, sets: list[str], cpu_seconds
 
 
 def sample_and_score(run_dir: Path, boards: list, refs: dict, samples: int, seed: int,
-                     sampler: str, steps: int | None) -> tuple[dict[str, float], float, float]:
+                     sampler: str, steps: int | None, objects: dict) -> tuple[dict[str, float], float, float]:
     """Mean clip metrics over ``samples`` seeded samples per storyboard, and the CPU / wall seconds."""
     generator = load_generator(run_dir)
     steps = steps or generator.default_steps[sampler]
     config = SampleConfig(split="val", seed=seed, batch_size=len(boards))
     jobs = [(sb, refs[sb.clip_id], k) for k in range(samples) for sb in boards]
     cpu, wall = time.process_time(), time.perf_counter()
-    clips, _ = sample_storyboards(generator, jobs, config, sampler, steps)
+    clips, _ = sample_storyboards(generator, jobs, config, sampler, steps, objects=objects)  # the guidance needs the object table
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     rows = [clip_metrics(clip, refs[sb.clip_id], sb) for clip, (sb, _, _) in zip(clips, jobs)]
     return mean_metrics(rows), cpu, wall
@@ -143,11 +143,12 @@ def main() -> None:
 
     refs = {c.clip_id: c for c in load_motion_folder(motion, "val")}
     boards = [sb for sb in load_storyboard_folder(sb_dir, "val") if sb.clip_id in refs][:args.val_clips]
-    results = {}
+    objects, results = load_motion_objects(motion), {}
     for name, (run_dir, _) in students.items():
         results[f"student, L_distill {name}"] = sample_and_score(run_dir, boards, refs, args.samples, args.seed,
-                                                                 "heun", None)
-    results["teacher (DDPM-1000)"] = sample_and_score(teacher, boards, refs, args.samples, args.seed, "ddpm", None)
+                                                                 "heun", None, objects)
+    results["teacher (DDPM-1000)"] = sample_and_score(teacher, boards, refs, args.samples, args.seed, "ddpm", None,
+                                                      objects)
 
     print(f"\n{len(boards)} val storyboards x {args.samples} samples (120 frames, CORE4D format), Average "
           f"protocol; students: {steps} steps each ("
