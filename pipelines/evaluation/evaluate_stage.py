@@ -101,7 +101,8 @@ def contact_frames(clip: MotionClip, boxes: dict) -> np.ndarray:
 def contact_probability_frames(occupancy: np.ndarray, num_frames: int) -> torch.Tensor:
     """A CTMC occupancy (T_lat, S >= 2) -> (N,) float64 contact probability π(contact) + π(hold) per frame."""
     prob = contact_probability(torch.tensor(np.asarray(occupancy), dtype=torch.float64))  # (T_lat,)
-    return frames_from_latent(prob[:, None], num_frames)[:, 0]
+    # the occupancy is stored as float32: π(contact) + π(hold) can exceed 1 by rounding (1 + 4.5e-8 seen)
+    return frames_from_latent(prob[:, None], num_frames)[:, 0].clamp(0.0, 1.0)
 
 
 def contact_diagnostics(clip: MotionClip, reference: MotionClip, occupancy: np.ndarray, boxes: dict) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import torch
 import pytest
 
 from sketch2colab.datasets.generated_shards import (KIND, GenerationRecord, generated_clip_id, load_generation_records,
@@ -12,7 +13,7 @@ from sketch2colab.datasets.generated_shards import (KIND, GenerationRecord, gene
 from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, FolderInfo, shard_path, write_info
 from sketch2colab.pipelines.cli import main
-from sketch2colab.pipelines.evaluation.evaluate_stage import contact_frames
+from sketch2colab.pipelines.evaluation.evaluate_stage import contact_frames, contact_probability_frames
 from sketch2colab.pipelines.evaluation.report import format_value
 from sketch2colab.pipelines.training.ctmc_data import object_boxes
 
@@ -148,3 +149,13 @@ def test_recorded_phase_occupancies_give_ece_and_brier(training_chain, tmp_path)
     for row, truth in zip(result, contact):
         assert row["brier"] == pytest.approx(float(np.mean((0.8 - truth) ** 2)), abs=1e-6)  # constant forecast
         assert np.isfinite(row["ece"])
+
+
+def test_a_float32_occupancy_summing_past_one_is_a_probability():
+    """π(contact) + π(hold) of a float32 occupancy can round past 1 (the CTMC's simplex
+    projection is exact only in float64); the per-frame probability stays in [0, 1]."""
+    occupancy = np.array([[0.0, 0.6, 0.4]] * 4, np.float32)
+    occupancy[:, 1] = np.nextafter(np.float32(0.6), np.float32(1.0))  # sum 1 + ~6e-8
+    assert float(torch.tensor(occupancy[:, 1:], dtype=torch.float64).sum(-1).max()) > 1.0
+    prob = contact_probability_frames(occupancy, 16)
+    assert prob.shape == (16,) and float(prob.max()) == 1.0 and float(prob.min()) >= 0.0
