@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import trimesh
 
@@ -534,3 +536,16 @@ def make_ground_truth_clips(root, sequences: int = 3, seed: int = 0) -> dict:
                                         StoryboardConfig(), i) for i, c in enumerate(clips)]
         out[source] = (clips, boards, objects)
     return out
+
+
+TINY_CONFIG = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.toml")
+
+
+def train_cli(stage: str, sets: list[str], *extra: str) -> int:
+    """``s2c train STAGE --config tiny.toml [extra] --set ...`` through the CLI; its exit status."""
+    from sketch2colab.pipelines.cli import main
+
+    argv = ["train", stage, "--config", TINY_CONFIG, *extra]
+    for item in sets:
+        argv += ["--set", item]
+    return main(argv)

@@ -12,9 +12,9 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from factories import train_cli as _train
 from sketch2colab.models.ctmc_api import FrozenCTMC, load_ctmc
 from sketch2colab.models.phases import frames_from_latent
-from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training import harness
 from sketch2colab.pipelines.training.experiment import STAGES, load_experiment
 
@@ -25,13 +25,6 @@ SMALL_ALIGN = ["align.model.width=32", "align.model.embed_dim=32", "align.model.
 SMALL_CTMC = ["ctmc.model.hidden=16", "ctmc.model.solver_steps=6", "ctmc.model.stride=2", "ctmc.train.batch_size=8",
               "ctmc.train.warmup_steps=2", "ctmc.train.log_every=1", "ctmc.stats_batches=2",
               "ctmc.train.eval_every=3", "ctmc.train.checkpoint_every=3"]
-
-
-def _train(stage: str, sets: list[str], *extra: str) -> int:
-    argv = ["train", stage, "--config", CONFIG, *extra]
-    for item in sets:
-        argv += ["--set", item]
-    return main(argv)
 
 
 def _rows(run_dir: Path, split: str) -> list[tuple[int, str, float]]:

@@ -10,25 +10,18 @@ import numpy as np
 import pytest
 from safetensors.torch import load_file
 
+from factories import train_cli as _train
 from sketch2colab.datasets.generated_shards import load_generation_records
 from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.datasets.shard_folder import list_shards
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training import harness
 
-CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "tiny.toml")
 SMALL_VQVAE = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebook_sizes=[32, 32]",
                "vqvae.train.batch_size=8", "vqvae.train.warmup_steps=2"]
 SMALL_ALIGN = ["align.model.width=32", "align.model.embed_dim=32", "align.model.heads=2", "align.train.batch_size=8"]
 SMALL_TEACHER = ["teacher.model.widths=[16, 24]", "teacher.model.heads=2", "teacher.model.time_dim=32",
                  "teacher.model.route_dim=32", "teacher.train.batch_size=8", "teacher.train.warmup_steps=2"]
-
-
-def _train(stage: str, sets: list[str]) -> int:
-    argv = ["train", stage, "--config", CONFIG]
-    for item in sets:
-        argv += ["--set", item]
-    return main(argv)
 
 
 @pytest.fixture(scope="module")

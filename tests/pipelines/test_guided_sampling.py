@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from factories import train_cli as _train
 from sketch2colab.datasets.generated_shards import load_generation_records
 from sketch2colab.datasets.motion_shards import load_motion_folder, load_motion_objects
 from sketch2colab.models.sampler import MOTION_KEYS, exact_jacobian_transpose
@@ -23,7 +24,6 @@ from sketch2colab.pipelines.sample_stage import sample_request
 from sketch2colab.pipelines.training import harness
 from sketch2colab.storyboard.shards import load_storyboard_folder
 
-CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "tiny.toml")
 SMALL = {
     "vqvae": ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebook_sizes=[32, 32]",
               "vqvae.train.batch_size=8", "vqvae.train.warmup_steps=2", "vqvae.train.steps=3"],
@@ -41,13 +41,6 @@ SMALL = {
                 "student.train.warmup_steps=2", "student.train.steps=3", "student.sampling.guidance.jacobian=surrogate"],
 }
 FROZEN = ("teacher", "ctmc", "surrogate", "student")  # stages that read the VQ-VAE and align runs
-
-
-def _train(stage: str, sets: list[str]) -> int:
-    argv = ["train", stage, "--config", CONFIG]
-    for item in sets:
-        argv += ["--set", item]
-    return main(argv)
 
 
 @pytest.fixture(scope="module")

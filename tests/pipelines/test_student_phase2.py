@@ -12,6 +12,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from factories import train_cli as _train
 from sketch2colab.models.ctmc_api import FrozenCTMC
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training import harness
@@ -39,13 +40,6 @@ STUDENT = ["student.model.widths=[16, 24]", "student.model.heads=2", "student.mo
            "student.objective.ctmc_stop_grad_steps=1", "student.objective.potential.width=16"]
 PHASE2_TERMS = {"lyap", "ctmc", "lat", "consist", "er", "potential", "er_key_2d", "er_tr_3d", "er_contact",
                 "er_contact_distance", "er_penetration", "ctmc_kolmogorov", "w_cnt", "w_hold"}
-
-
-def _train(stage: str, sets: list[str], *extra: str) -> int:
-    argv = ["train", stage, "--config", CONFIG, *extra]
-    for item in sets:
-        argv += ["--set", item]
-    return main(argv)
 
 
 def _rows(run_dir: Path, split: str) -> list[tuple[int, str, float]]:

@@ -13,26 +13,18 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from factories import train_cli as _train
 from sketch2colab.datasets.errors import InputFormatError
 from sketch2colab.models.decoder_api import FrozenDecoder
 from sketch2colab.models.sampler import GuidanceConfig, GuidedHeunSampler, SamplerParts
-from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training import harness
 from sketch2colab.pipelines.training.stage_surrogate import EVAL_TS, FrozenSurrogate
 
-CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "tiny.toml")
 SMALL_VQVAE = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebook_sizes=[32, 32]",
                "vqvae.train.batch_size=8", "vqvae.train.warmup_steps=2"]
 SMALL_ALIGN = ["align.model.width=32", "align.model.embed_dim=32", "align.model.heads=2", "align.train.batch_size=8"]
 SMALL_SURROGATE = ["surrogate.model.rank=4", "surrogate.model.groups=4", "surrogate.train.batch_size=4",
                    "surrogate.train.warmup_steps=2", "surrogate.train.log_every=1", "surrogate.num_probes=2"]
-
-
-def _train(stage: str, sets: list[str], *extra: str) -> int:
-    argv = ["train", stage, "--config", CONFIG, *extra]
-    for item in sets:
-        argv += ["--set", item]
-    return main(argv)
 
 
 @pytest.fixture(scope="module")

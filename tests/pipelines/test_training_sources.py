@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
+from factories import train_cli
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.skeleton import TRAJECTORY_JOINTS
 from sketch2colab.models.decoder_api import FrozenDecoder
-from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training.data import (DataConfig, MotionWindowDataset, collate_batch, read_split,
                                                   window_starts)
 from sketch2colab.pipelines.training.experiment import load_experiment
@@ -28,10 +28,7 @@ SMALL = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codeb
 
 
 def _train(stage: str, sets: list[str]) -> int:
-    argv = ["train", stage, "--config", CONFIG]
-    for item in SMALL + sets:
-        argv += ["--set", item]
-    return main(argv)
+    return train_cli(stage, SMALL + sets)
 
 
 def _val(run: Path) -> dict[str, float]:
