@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import torch
 
 from sketch2colab.datasets.generated_shards import load_generation_records
 from sketch2colab.datasets.motion import MotionClip
@@ -105,14 +106,12 @@ def plot_reliability(groups: dict[str, list[Row]], refs: dict, split: str, boxes
                 "(the student sampled without phase scheduling), so there is no contact probability to calibrate."]
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(4, 4))
-    edges = np.linspace(0, 1, BINS + 1)
     for name, (prob, truth) in data.items():
-        which = np.clip(np.digitize(prob, edges[1:-1]), 0, BINS - 1)
-        used = [b for b in range(BINS) if (which == b).any()]
-        conf = [prob[which == b].mean() for b in used]
-        freq = [truth[which == b].mean() for b in used]
-        ece = 100.0 * M.expected_calibration_error(prob[None], truth[None])
-        ax.plot(conf, freq, "o-", label=f"{name} (ECE {ece:.1f} %)")
+        prob_t, truth_t = torch.from_numpy(prob)[None], torch.from_numpy(truth)[None]
+        bins = M.reliability_bins(prob_t, truth_t, num_bins=BINS)  # the bins the printed ECE is computed on
+        used = bins.count > 0
+        ece = 100.0 * M.expected_calibration_error(prob_t, truth_t, num_bins=BINS)
+        ax.plot(bins.confidence[used].numpy(), bins.frequency[used].numpy(), "o-", label=f"{name} (ECE {ece:.1f} %)")
     ax.plot([0, 1], [0, 1], "k--", lw=0.8)
     ax.set(xlabel="predicted contact probability", ylabel="observed contact frequency", title="Reliability")
     ax.legend(fontsize=6)
