@@ -3,13 +3,13 @@
 The same math as ``sketch2colab.models.energies`` (Supp. S2.5, Eqs. S14–S33, S45, S50–S52,
 with the library's documented deviations: the soft minimum of S21 over log d_s, floored arc
 lengths, contact and spacing gaps between surfaces, sole points for stance, the foot capsule
-tapered to the sole), written the straightforward way, independently of the library: loops
+tapered to the sole, the floor a toe joint's height below the lowest joint), written the straightforward way, independently of the library: loops
 over clips, frames, keyframes, trajectories, pairs, humans and objects, vectorised only within
 one item (the 22 joints of a pose, the segments of one polyline, the capsule samples of one
 body). Camera projection, quaternion rotation and the trilinear SDF lookup are written out
 here too. Shared with the library: the inputs (one clip's slice of a ``GuidanceTargets``) and
 the constants that define the body model (skeleton bones, capsule and joint radii, the rest
-skeleton's heel-height fractions).
+skeleton's heel- and toe-height fractions).
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ import math
 import torch
 
 from sketch2colab.datasets.skeleton import ANKLES, BONES, FEET
-from sketch2colab.models.energies.body import BONE_RADIUS_LIST, HEEL_HEIGHT_FRACTIONS, JOINT_RADII
+from sketch2colab.models.energies.body import (BONE_RADIUS_LIST, HEEL_HEIGHT_FRACTIONS, JOINT_RADII,
+                                               TOE_HEIGHT_FRACTIONS)
 from sketch2colab.models.energies.config import EnergyConfig
 
 PARENT = [p for p, _ in BONES]
@@ -234,6 +235,19 @@ def heel_height(pos: torch.Tensor, h: int, side: int) -> torch.Tensor:
     return torch.linalg.vector_norm(bone, dim=-1).mean() * HEEL_HEIGHT_FRACTIONS[side]
 
 
+def toe_height(pos: torch.Tensor, h: int, side: int) -> torch.Tensor:
+    """d of one foot: its toe joint's height above the sole, frame-mean foot length times the
+    rest fraction."""
+    bone = pos[h, :, FEET[side]] - pos[h, :, ANKLES[side]]
+    return torch.linalg.vector_norm(bone, dim=-1).mean() * TOE_HEIGHT_FRACTIONS[side]
+
+
+def floor_below_zero(pos: torch.Tensor, humans: list[int]) -> torch.Tensor:
+    """How far the floor people stand on lies below y = 0: the thinnest foot's d (0 without humans)."""
+    depths = [toe_height(pos, h, side) for h in humans for side in (0, 1)]
+    return torch.stack(depths).min() if depths else pos.new_zeros(())
+
+
 def sample_radii(pos: torch.Tensor, h: int, samples: int) -> torch.Tensor:
     """(21·S,) capsule-sample radii of body h, the foot bones tapered to the sole."""
     frac = (torch.arange(samples, dtype=pos.dtype) + 0.5) / samples
@@ -252,6 +266,7 @@ def penetration_term(pos: torch.Tensor, poses: torch.Tensor, clip: dict,
     s, samples, humans = clip["s_3d"], cfg.capsule_samples, clip["humans"]
     radii = {h: sample_radii(pos, h, samples) for h in humans}
     frac = (torch.arange(samples, dtype=pos.dtype) + 0.5) / samples
+    floor = floor_below_zero(pos, humans)  # object samples meet the ground plane there
     total, count = pos.new_zeros(()), 0
     for n in range(pos.shape[1]):
         for h in humans:
@@ -270,7 +285,7 @@ def penetration_term(pos: torch.Tensor, poses: torch.Tensor, clip: dict,
                     total = total + cfg.lambda_hh * ((-depth / s).clamp_min(0.0) ** 2).sum()
         for o, obj in enumerate(clip["objects"]):
             world = obj["surface"] @ quaternion_matrix(poses[o, n, 3:]).T + poses[o, n, :3]
-            scene = world[:, 1]
+            scene = world[:, 1] + floor
             for o2, other in enumerate(clip["objects"]):
                 if o2 != o:
                     local = object_frame(world, poses[o2, n])
@@ -288,15 +303,18 @@ def physics_terms(pos: torch.Tensor, rot: torch.Tensor, anchors: torch.Tensor, c
     joints = list(ANKLES + FEET)  # heels (ankles), toes (feet)
     foot = ground = smooth = pos.new_zeros(())
     foot_count = ground_count = smooth_count = 0
+    floor = floor_below_zero(pos, clip["humans"])
     for h in clip["humans"]:
         heel = torch.stack([heel_height(pos, h, 0), heel_height(pos, h, 1)]).detach()
+        # sole heights above the floor: minus the foot's own d, plus the floor's depth below y = 0
+        lift = (floor - torch.stack([toe_height(pos, h, 0), toe_height(pos, h, 1)])).detach()
         for n in range(n_frames):
             feet = pos[h, n, joints] / s
             ground = ground + ((-feet[:, 1]).clamp_min(0.0) ** 2).sum()
             ground_count += len(joints)
             if n < n_frames - 1:
                 velocity = pos[h, n + 1, joints] / s - feet
-                sole = torch.cat([pos[h, n, list(ANKLES), 1] - heel, pos[h, n, list(FEET), 1]]) / s
+                sole = torch.cat([pos[h, n, list(ANKLES), 1] - heel + lift, pos[h, n, list(FEET), 1] + lift]) / s
                 stance = (sole < cfg.eps_z) & (velocity[:, 1].abs() < cfg.eps_v)
                 foot = foot + ((velocity[:, 0] ** 2 + velocity[:, 2] ** 2) * stance.detach()).sum()
                 foot_count += len(joints)
@@ -308,7 +326,7 @@ def physics_terms(pos: torch.Tensor, rot: torch.Tensor, anchors: torch.Tensor, c
     for o, obj in enumerate(clip["objects"]):
         for n in range(n_frames):
             for a in obj["support"]:
-                ground = ground + (-anchors[o, n, a, 1] / s).clamp_min(0.0) ** 2
+                ground = ground + (-(anchors[o, n, a, 1] + floor) / s).clamp_min(0.0) ** 2
                 ground_count += 1
     return foot / foot_count, ground / ground_count, smooth / smooth_count
 
