@@ -13,6 +13,7 @@ import numpy as np
 
 from sketch2colab.datasets.synth.body import BodyMotion, animate_body
 from sketch2colab.datasets.synth.gait import FootPlan
+from sketch2colab.datasets.synth.obstacle import Obstacle
 from sketch2colab.datasets.synth.phase_labels import phases_from_weights
 from sketch2colab.datasets.synth.script import PersonScript, SceneScript
 
@@ -55,13 +56,15 @@ def animate_scene(script: SceneScript) -> AnimatedScene:
     order = (1, 0) if people[0].attachments else (0, 1)
     bodies: list = [None, None]
     plans: list = [None, None]
+    obstacle = (Obstacle.from_asset(script.asset, script.object_transforms)
+                if script.asset is not None and script.object_transforms is not None else None)
     for index in order:
         person = people[index]
         if person.attachments:
             person = people[index] = _resolve(person, bodies[1 - index])
         bodies[index], plans[index] = animate_body(person.shape, person.style, person.root,
                                                    person.controls, person.targets,
-                                                   person.weights, script.fps)
+                                                   person.weights, script.fps, obstacle)
     phases = np.stack([phases_from_weights(p.weights) for p in people])
     return AnimatedScene(script=replace(script, people=tuple(people)), bodies=tuple(bodies),
                          plans=tuple(plans), phases=phases)

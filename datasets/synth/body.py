@@ -15,24 +15,30 @@ Steps of :func:`animate_body`:
 1. feet: the footstep plan (``gait.py``) under the path and stances;
 2. pelvis and spine (``torso.py``): crouch = the smallest stoop-then-squat that lets both
    arms reach their active contact targets (searched, smoothed; where none reaches, the one
-   that comes closest), plus the script's squat;
+   that comes closest), plus the script's squat; where the stooping upper body would be in
+   the object, a squat lift with the trunk up (``_crouch_curve``);
 3. arms (``arms.py``): wrist targets, collars, two-bone IK shoulder -> elbow -> wrist, hands;
 4. legs: two-bone IK hip -> knee -> ankle with the knee towards the foot's heading; ankles
    take the foot's rotation, toes bend while the heel is raised;
-5. neck and head towards the look target.
+5. neck and head towards the look target (the neck extended, chin up, where the head would
+   otherwise be in the object: ``_clear_head``).
+
+With the scene's object (``obstacle.Obstacle``), steps 2 and 5 keep the chest, neck and head
+out of it: a squat lift instead of a stoop where the hands still reach, the neck beyond that.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d, minimum_filter1d
 
 from sketch2colab.datasets.rotations import A2R, forward_kinematics, yaw_rotation
 from sketch2colab.datasets.skeleton import NUM_JOINTS, PARENTS, REST_OFFSETS, TOE_JOINT_HEIGHT
 from sketch2colab.datasets.synth import arms, torso
 from sketch2colab.datasets.synth.gait import FootGeometry, FootPlan, plan_footsteps
+from sketch2colab.datasets.synth.obstacle import Obstacle
 
 LEGS = ((1, 4, 7, 10), (2, 5, 8, 11))      # hip, knee, ankle, foot; left then right
 CROUCH_LEVELS = 13
@@ -43,6 +49,14 @@ KNEE_FLOOR = 0.06    # m at scale 1: the knee joint's lowest height (kneeling on
 TOE_HEIGHT = TOE_JOINT_HEIGHT  # m at scale 1: toe-joint centre above the sole, foot flat
 HEEL_BACK = 0.17     # m at scale 1: heel contact point behind the toe joint
 SCREW_HOME = 0.15    # rad of inward shin rotation per rad of knee bend
+# steps 2 and 5 with an object: chest (spine3), neck and head keep their capsule radius
+# (``skeleton.BONE_RADII``: spine3 0.10, neck 0.05, head 0.09) + 2 cm from its surface, at scale 1
+CLEARANCE = (0.12, 0.07, 0.11)
+UPRIGHT_HOLD = 0.5   # s, a squat lift extends this far around the frames a stoop would collide
+UPRIGHT_SIGMA = 0.3  # s, Gaussian smoothing of the squat-lift share (the trunk rises gradually)
+UPRIGHT_LEVELS = (0.25, 0.5, 0.75, 1.0)  # squat-lift shares the hands' reach is tested at
+NECK_EXTENSIONS = tuple(np.linspace(0.0, 0.8, 9))  # rad of chin-up the head may take (step 5)
+CAP_REACH_MARGIN = 0.95  # of the arm length: the squat lift leaves the hands this much slack
 TOE_AXIS = 0.4       # tan of the metatarsal axis angle to the foot's lateral axis
 _PART_JOINTS = {"hips": (1, 2), "legs": (4, 5, 7, 8, 10, 11), "torso": (3, 6, 9, 12, 13, 14, 15),
                 "shoulders": (16, 17), "arms": (18, 19, 20, 21)}
@@ -252,6 +266,7 @@ class _Drive:
     shift: np.ndarray      # (N,) total lateral shift, metres (+ left)
     gaze_twist: np.ndarray  # (N,) chest yaw towards the look target, rad
     fps: float
+    upright: np.ndarray | float = 0.0  # (N,) squat-lift share of the crouch (``torso.stoop``)
 
 
 def _torso_locals(d: _Drive, crouch: np.ndarray, frames: np.ndarray | slice = slice(None)):
@@ -259,18 +274,20 @@ def _torso_locals(d: _Drive, crouch: np.ndarray, frames: np.ndarray | slice = sl
     (..., n, 3) for crouch (..., n) on ``frames`` (step 2)."""
     c, shape = d.controls, d.shape
     sit = c.sit[frames]
-    rot = torso.pelvis_rotation(d.pelvis_yaw[frames], crouch, sit, d.shift[frames])
+    upright = d.upright[frames] if np.ndim(d.upright) else d.upright
+    rot = torso.pelvis_rotation(d.pelvis_yaw[frames], crouch, sit, d.shift[frames], upright)
     hips = np.stack([rot @ shape.offsets[h] for h, _, _, _ in LEGS], axis=-3)  # (..., 2, n, 3)
     reach = np.array([0.995 * (shape.bone(k) + shape.bone(a)) for _, k, a, _ in LEGS])
     standing = (1.0 - d.style.knee_bend) * shape.stand_height
-    drop = torso.knees(crouch) + c.squat[frames] * (1.0 - torso.knees(crouch))
+    knees = torso.knees(crouch, upright)
+    drop = knees + c.squat[frames] * (1.0 - knees)
     wanted = (standing - torso.MAX_DROP * shape.scale * drop) * (1 - sit) \
         + sit * torso.SEAT_PELVIS * shape.scale + c.rise[frames]
     height = torso.pelvis_height(d.pelvis_xz[frames], hips, d.plan.ankles[:, frames], reach, wanted,
                                  d.fps)
     twist = c.twist[frames] + d.gaze_twist[frames] - 1.5 * (d.pelvis_yaw[frames] - d.root[frames, 2])
     spine = torso.spine_rotations(crouch, c.bend[frames] + SQUAT_LEAN * c.squat[frames], twist,
-                                  c.side[frames], d.shift[frames], sit, d.style.posture)
+                                  c.side[frames], d.shift[frames], sit, d.style.posture, upright)
     xz = d.pelvis_xz[frames]
     return rot, spine, np.stack(np.broadcast_arrays(xz[:, 0], height, xz[:, 1]), axis=-1)
 
@@ -286,37 +303,101 @@ def _torso_pose(d: _Drive, crouch: np.ndarray):
     return local, glob, pos
 
 
-def _rest_shoulders(d: _Drive, crouch: np.ndarray, frames: np.ndarray) -> np.ndarray:
-    """(..., n, 2, 3) shoulder positions with the collars at rest (the chain 0-3-6-9-13/14-16/17)."""
+def _rest_upper(d: _Drive, crouch: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Shoulders (..., n, 2, 3) with the collars at rest (the chain 0-3-6-9-13/14-16/17) and the
+    joints that keep ``CLEARANCE`` from the object (spine3, neck, head; ..., n, 3, 3) with the neck
+    at rest."""
     rot, spine, pos = _torso_locals(d, crouch, frames)
     off = d.shape.offsets
     for j in torso.SPINE:
         pos = pos + np.einsum("...ij,j->...i", rot, off[j])
         rot = rot @ spine
-    return np.stack([pos + np.einsum("...ij,j->...i", rot, off[c] + off[s])
-                     for c, s in ((13, 16), (14, 17))], axis=-2)
+    shoulders = np.stack([pos + np.einsum("...ij,j->...i", rot, off[c] + off[s])
+                          for c, s in ((13, 16), (14, 17))], axis=-2)
+    neck = pos + np.einsum("...ij,j->...i", rot, off[12])
+    head = neck + np.einsum("...ij,j->...i", rot, off[15])
+    return shoulders, np.stack([pos, neck, head], axis=-2)
 
 
-def _crouch_curve(d: _Drive, targets: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """(N,) crouch in [0, 1]: step 2 of the module docstring (searched where a hand reaches)."""
+def _upper_blocked(d: _Drive, crouch: np.ndarray, frames: np.ndarray, obstacle: Obstacle) -> np.ndarray:
+    """(..., A) whether chest, neck or head at ``crouch`` (..., A) on ``frames`` (A,) are closer to
+    the obstacle than ``CLEARANCE`` (or inside it)."""
+    _, upper = _rest_upper(d, crouch, frames)                                      # (..., A, 3, 3)
+    gap = obstacle.clearance(upper, np.broadcast_to(frames[:, None], upper.shape[-3:-1]))
+    return (gap < np.asarray(CLEARANCE) * d.shape.scale).any(-1)
+
+
+def _crouch_search(d: _Drive, targets: np.ndarray, weights: np.ndarray, active: np.ndarray,
+                   margin: float = REACH_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+    """Crouch levels (A,) at the ``active`` frames (step 2) and whether the hands reach there (A,).
+
+    The least crouch that reaches (within ``margin`` of the arm length); where none does, the
+    one that comes closest (ties and small gains go to less crouch).
+    """
+    levels = np.linspace(0.0, 1.0, CROUCH_LEVELS)[:, None] * np.ones(len(active))  # (G, A)
+    shoulders, _ = _rest_upper(d, levels, active)                                   # (G, A, 2, 3)
+    excess = np.zeros((CROUCH_LEVELS, len(active)))
+    for h, (_, shoulder, elbow, wrist) in enumerate(arms.ARMS):
+        reach = margin * (d.shape.bone(elbow) + d.shape.bone(wrist))
+        dist = np.linalg.norm(shoulders[:, :, h] - targets[h, active], axis=-1)
+        excess += np.maximum(weights[h, active] * dist - reach, 0.0)  # w * dist: blended
+    best = np.argmin(excess + CROUCH_COST * levels, axis=0)
+    first = np.where((excess <= 0.0).any(0), (excess <= 0.0).argmax(0), best)
+    return levels[first, 0], excess[first, np.arange(len(active))] <= 0.0
+
+
+def _crouch_curve(d: _Drive, targets: np.ndarray, weights: np.ndarray,
+                  obstacle: Obstacle | None = None) -> tuple[np.ndarray, np.ndarray | float]:
+    """(N,) crouch in [0, 1] and the (N,) squat-lift share ``upright`` (step 2 of the module
+    docstring; searched where a hand reaches, then held and smoothed over time).
+
+    People stoop first. Where the stooping chest or head comes into the object the hands hold
+    (``obstacle``; typically a low grip, the head beyond the hands, and the object lifted before
+    the crouch has unwound), a squat lift (``torso.stoop``'s ``upright``: knees first, trunk up)
+    takes over around those frames (held ``UPRIGHT_HOLD``, smoothed), no more at any frame than
+    lets the hands still reach their targets (``_reach_cap``), and the crouch is searched again
+    with it. What is left (a grip the squat cannot reach) the neck takes up (step 5).
+    """
     active = np.flatnonzero((weights > 0.0).any(0))
-    required = np.zeros(len(d.root))
-    if len(active):
-        levels = np.linspace(0.0, 1.0, CROUCH_LEVELS)[:, None] * np.ones(len(active))  # (G, A)
-        shoulders = _rest_shoulders(d, levels, active)                                  # (G, A, 2, 3)
-        excess = np.zeros((CROUCH_LEVELS, len(active)))
-        for h, (_, shoulder, elbow, wrist) in enumerate(arms.ARMS):
-            reach = REACH_MARGIN * (d.shape.bone(elbow) + d.shape.bone(wrist))
-            dist = np.linalg.norm(shoulders[:, :, h] - targets[h, active], axis=-1)
-            excess += np.maximum(weights[h, active] * dist - reach, 0.0)  # w * dist: blended
-        # the least crouch that reaches; where none does, the one that comes closest (ties and
-        # small gains go to less crouch)
-        best = np.argmin(excess + CROUCH_COST * levels, axis=0)
-        first = np.where((excess <= 0.0).any(0), (excess <= 0.0).argmax(0), best)
-        required[active] = levels[first, 0]
-    window = max(1, int(0.6 * d.fps))
-    smooth = gaussian_filter1d(maximum_filter1d(required, window), 0.15 * d.fps, mode="nearest")
-    return np.clip(np.maximum(smooth, required), 0.0, 1.0)
+    if not len(active):
+        return np.zeros(len(d.root)), d.upright
+
+    def curve(drive: _Drive) -> np.ndarray:
+        required = np.zeros(len(drive.root))
+        required[active] = _crouch_search(drive, targets, weights, active)[0]
+        window = max(1, int(0.6 * drive.fps))
+        smooth = gaussian_filter1d(maximum_filter1d(required, window), 0.15 * drive.fps, mode="nearest")
+        return np.clip(np.maximum(smooth, required), 0.0, 1.0)
+
+    crouch, upright = curve(d), d.upright
+    if obstacle is None:
+        return crouch, upright
+    bent = np.flatnonzero(crouch > 0.0)
+    conflict = np.zeros(len(d.root))
+    conflict[bent] = _upper_blocked(d, crouch[bent], bent, obstacle)
+    if not conflict.any():
+        return crouch, upright
+    width, sigma = 2 * max(1, int(UPRIGHT_HOLD * d.fps)) + 1, UPRIGHT_SIGMA * d.fps
+    upright = 2.0 * gaussian_filter1d(maximum_filter1d(conflict, width), sigma, mode="nearest")
+    # nowhere more than the hands allow (held and smoothed from below)
+    cap = _reach_cap(d, targets, weights, active)
+    cap = np.minimum(cap, gaussian_filter1d(minimum_filter1d(cap, width), sigma, mode="nearest"))
+    upright = np.clip(np.minimum(upright, cap), 0.0, 1.0)
+    return curve(replace(d, upright=upright)), upright
+
+
+def _reach_cap(d: _Drive, targets: np.ndarray, weights: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """(N,) the largest squat-lift share of ``UPRIGHT_LEVELS`` (or 0) at which some crouch lets
+    the hands reach their targets, at each frame (1 where no hand has a target)."""
+    cap = np.ones(len(d.root))
+    cap[active] = 0.0
+    ok = np.ones(len(active), dtype=bool)
+    for u in UPRIGHT_LEVELS:
+        _, reaches = _crouch_search(replace(d, upright=np.full(len(d.root), u)), targets, weights, active,
+                                    CAP_REACH_MARGIN)
+        ok &= reaches
+        cap[active[ok]] = u
+    return cap
 
 
 def _wrist_targets(d: _Drive, glob: np.ndarray, pos: np.ndarray, targets: np.ndarray,
@@ -415,8 +496,33 @@ def _drive(shape, style, root, controls, fps) -> _Drive:
                   fps=fps)
 
 
+def _clear_head(chest: np.ndarray, neck_pos: np.ndarray, neck: np.ndarray, shape: BodyShape,
+                obstacle: Obstacle, fps: float) -> np.ndarray:
+    """Local neck rotations (N, 3, 3), extended (chin up) where the head would be closer to the
+    obstacle than its ``CLEARANCE`` (step 5): the least of ``NECK_EXTENSIONS`` that clears it (the
+    largest where none does), held and smoothed over time."""
+    def heads(extension: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        rot = chest[frames] @ neck[frames] @ torso.axis_rotation(0, -extension)
+        return neck_pos[frames] + np.einsum("...ij,j->...i", rot, shape.offsets[15])
+
+    need = CLEARANCE[2] * shape.scale
+    frames = np.arange(len(neck))
+    close = np.flatnonzero(obstacle.clearance(heads(np.zeros(len(neck)), frames), frames) < need)
+    if not len(close):
+        return neck
+    options = np.array(NECK_EXTENSIONS)[:, None] * np.ones(len(close))          # (E, C)
+    gap = obstacle.clearance(heads(options, close), np.broadcast_to(close, options.shape))
+    ok = gap >= need
+    wanted = np.zeros(len(neck))
+    wanted[close] = options[np.where(ok.any(0), ok.argmax(0), len(NECK_EXTENSIONS) - 1), 0]
+    hold = max(1, int(0.2 * fps))
+    smooth = gaussian_filter1d(maximum_filter1d(wanted, 2 * hold + 1), 0.1 * fps, mode="nearest")
+    return neck @ torso.axis_rotation(0, -np.maximum(smooth, wanted))
+
+
 def animate_body(shape: BodyShape, style: Style, root: np.ndarray, controls: BodyControls,
-                 targets: np.ndarray, weights: np.ndarray, fps: float) -> tuple[BodyMotion, FootPlan]:
+                 targets: np.ndarray, weights: np.ndarray, fps: float,
+                 obstacle: Obstacle | None = None) -> tuple[BodyMotion, FootPlan]:
     """Pose a body over N frames (module docstring, steps 1-5).
 
     Args:
@@ -427,16 +533,20 @@ def animate_body(shape: BodyShape, style: Style, root: np.ndarray, controls: Bod
         targets: (2, N, 3) wrist contact targets (left, right), metres, world frame.
         weights: (2, N) how much each wrist follows its target (0 free, 1 on target).
         fps: frames per second.
+        obstacle: the scene's object, which the stooping upper body keeps out of (step 2).
 
     Returns:
         The :class:`BodyMotion` and the footstep plan it stands on.
     """
     d = _drive(shape, style, root, controls, fps)
-    crouch = _crouch_curve(d, targets, weights)
+    crouch, upright = _crouch_curve(d, targets, weights, obstacle)
+    d = replace(d, upright=upright)
     local, glob, pos = _torso_pose(d, crouch)
     rotations = _arm_rotations(d, local, glob, pos, targets, weights)
     rotations.update(_leg_rotations(d, pos))
     neck, head = torso.head_rotations(glob[:, 9], pos[:, 12], controls.look, controls.look_w)
+    if obstacle is not None:
+        neck = _clear_head(glob[:, 9], pos[:, 12], neck, shape, obstacle, fps)
     local[:, 12], local[:, 15] = neck, head
     for joint in sorted(rotations):
         parent = PARENTS[joint]

@@ -24,6 +24,8 @@ from scipy.ndimage import gaussian_filter1d, minimum_filter1d
 SPINE = (3, 6, 9)
 MAX_PITCH = 1.0      # rad, total forward spine bend at full crouch
 MAX_TILT = 0.6       # rad, forward pelvis tilt (hip flexion) at full crouch
+UPRIGHT_STOOP = 0.65  # share of the crouch's forward bend a squat lift (upright = 1) gives up
+KNEE_START = 0.3     # crouch at which the knees start to bend (stoop first)
 MAX_DROP = 0.58      # pelvis drop at full crouch, as a fraction of body scale (metres)
 SIT_TILT = -0.15     # rad, pelvis tilt when seated (rolled back; the lower spine takes it up)
 SEAT_PELVIS = 0.50   # pelvis height when seated, as a fraction of body scale (metres)
@@ -53,21 +55,28 @@ def euler_yxz(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarra
     return axis_rotation(1, yaw) @ axis_rotation(0, pitch) @ axis_rotation(2, roll)
 
 
-def stoop(crouch: np.ndarray) -> np.ndarray:
-    """Share (0-1) of the full forward bend at ``crouch``: people bend first (full at 0.6)."""
-    return np.minimum(1.0, crouch / 0.6)
+def stoop(crouch: np.ndarray, upright: np.ndarray | float = 0.0) -> np.ndarray:
+    """Share (0-1) of the full forward bend at ``crouch``: people bend first (full at 0.6).
+
+    ``upright`` (0-1) blends towards a squat lift that keeps the trunk up (``UPRIGHT_STOOP`` of
+    the bend given up at 1): what people do when the object in front would be in the way of a
+    stooping head (``body.py``, step 2).
+    """
+    return np.minimum(1.0, crouch / 0.6) * (1.0 - UPRIGHT_STOOP * upright)
 
 
-def knees(crouch: np.ndarray) -> np.ndarray:
-    """Share (0-1) of the full pelvis drop at ``crouch``: the knees bend only past 0.3."""
-    return np.clip((crouch - 0.3) / 0.7, 0.0, 1.0) ** 1.3
+def knees(crouch: np.ndarray, upright: np.ndarray | float = 0.0) -> np.ndarray:
+    """Share (0-1) of the full pelvis drop at ``crouch``: the knees bend only past 0.3 (from the
+    start in an upright squat lift, ``upright`` = 1; see :func:`stoop`)."""
+    start = KNEE_START * (1.0 - np.asarray(upright))
+    return np.clip((crouch - start) / (1.0 - start), 0.0, 1.0) ** 1.3
 
 
-def pelvis_rotation(yaw: np.ndarray, crouch: np.ndarray, sit: np.ndarray, shift: np.ndarray
-                    ) -> np.ndarray:
+def pelvis_rotation(yaw: np.ndarray, crouch: np.ndarray, sit: np.ndarray, shift: np.ndarray,
+                    upright: np.ndarray | float = 0.0) -> np.ndarray:
     """(..., N, 3, 3) pelvis orientation: heading, forward tilt with crouch (back when seated),
     and the list of a lateral weight shift ``shift`` (N,) metres (+ = over the left leg)."""
-    tilt = MAX_TILT * stoop(crouch) + SIT_TILT * sit
+    tilt = MAX_TILT * stoop(crouch, upright) + SIT_TILT * sit
     return euler_yxz(np.broadcast_to(yaw, tilt.shape), tilt,
                      np.broadcast_to(PELVIS_LIST * shift, tilt.shape))
 
@@ -122,13 +131,14 @@ def pelvis_height(pelvis_xz: np.ndarray, hips: np.ndarray, ankles: np.ndarray, r
 
 
 def spine_rotations(crouch: np.ndarray, bend: np.ndarray, twist: np.ndarray, side: np.ndarray,
-                    shift: np.ndarray, sit: np.ndarray, posture: float) -> np.ndarray:
+                    shift: np.ndarray, sit: np.ndarray, posture: float,
+                    upright: np.ndarray | float = 0.0) -> np.ndarray:
     """(..., N, 3, 3) local rotation of each spine joint (module docstring).
 
     ``side`` (+ leans to the body's left) adds to the lean over the loaded leg, and the
     spine first undoes the pelvis's list, so the chest stays near upright.
     """
-    pitch = (MAX_PITCH * stoop(crouch) + bend + posture - SIT_TILT * sit) / len(SPINE)
+    pitch = (MAX_PITCH * stoop(crouch, upright) + bend + posture - SIT_TILT * sit) / len(SPINE)
     roll = -(PELVIS_LIST * shift + TRUNK_LEAN * shift + side) / len(SPINE)
     return euler_yxz(np.broadcast_to(twist / len(SPINE), pitch.shape), pitch,
                      np.broadcast_to(roll, pitch.shape))

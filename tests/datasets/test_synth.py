@@ -22,6 +22,7 @@ from sketch2colab.datasets.synth.body import BodyShape, two_bone_ik
 from sketch2colab.datasets.synth.gait import FootGeometry, _heel_pivot_toe, plan_footsteps
 from sketch2colab.datasets.synth.generate import SynthConfig, core4d_scenario, run
 from sketch2colab.datasets.synth.meshes import grip_frames, make_object, push_frames
+from sketch2colab.datasets.synth.obstacle import Obstacle
 from sketch2colab.datasets.synth.paths import compose_planar, cruise, keyframe_track
 from sketch2colab.datasets.synth.phase_labels import (PHASE_STATES, phases_from_weights,
                                                       read_phase_labels)
@@ -243,6 +244,38 @@ def test_hands_on_targets_while_held(scenes):
                 if held.any():
                     err = np.linalg.norm(body.positions[held, joint] - person.targets[hand, held], axis=-1)
                     assert err.max() < 0.02, scene.script.scenario
+
+
+def test_obstacle_clearance_hand_computed():
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    turn = np.eye(4)
+    turn[:3, :3] = A2R(np.array([0.0, np.pi / 2, 0.0]))  # +90° about Y: object x -> world -z
+    turn[:3, 3] = (2.0, 0.0, 0.0)
+    shift = np.eye(4)
+    shift[:3, 3] = (2.0, 0.0, 0.0)
+    ob = Obstacle(box, np.stack([shift, turn]))
+    points = np.array([[2.0, 0.0, 0.0], [3.0, 0.0, 0.0], [2.2, 0.3, 0.0], [10.0, 0.0, 0.0],
+                       [2.0, 3.0, 4.0]])
+    for frame in (0, 1):  # a cube turned about Y is the same cube
+        np.testing.assert_allclose(ob.clearance(points, np.full(5, frame)), [-0.5, 0.5, -0.2, 7.5, np.hypot(2.5, 3.5)],
+                                   atol=1e-9)
+    flat = Obstacle(trimesh.creation.box(extents=(2.0, 1.0, 1.0)), np.stack([shift, turn]))
+    # a 2 m bar along object x lies along world z at frame 1: (2, 0, 1.2) is 0.2 m past its end
+    np.testing.assert_allclose(flat.clearance(np.array([[2.0, 0.0, 1.2]]), np.array([1])), [0.2], atol=1e-9)
+    np.testing.assert_allclose(flat.clearance(np.array([[2.0, 0.0, 1.2]]), np.array([0])), [0.7], atol=1e-9)
+
+
+def test_upper_body_stays_out_of_the_object(scenes):
+    """A person reaching low for the object squat-lifts instead of stooping over it (body.py
+    steps 2 and 5): chest, neck and head stay out of it, up to a few cm at the neck where the
+    squat would leave the hands short (carrying or setting down a box held at its ends).
+    Before the squat lift, 8 of these 16 scenarios put the head 88-171 mm inside the object."""
+    for scene in scenes[:len(OBJECT_SCENARIOS)]:
+        ob = Obstacle.from_asset(scene.script.asset, scene.script.object_transforms)
+        for body in scene.bodies:
+            pos = body.positions[:, [9, 12, 15]]  # spine3, neck, head
+            gap = ob.clearance(pos, np.arange(len(pos))[:, None])
+            assert gap.min() > -0.05, (scene.script.scenario, float(gap.min()))
 
 
 def test_object_rigid_in_hands_and_resting_otherwise(scenes):
