@@ -28,6 +28,12 @@ Algorithm S1, line by line (``sample``):
     15     z^(q−1) = z^(q) − Δ ½ (drift(z^(q), t_q, π^(q)) + drift(z̃, t_{q−1}, π^(q−1)))
     17     M = D(z^(0))
 
+Optional micro-Langevin refinement (S4.4, "3 steps, step size 10⁻³, using the teacher score";
+off by default, as for every reported number): :func:`micro_langevin` after line 16,
+z ← z + (s/2) ∇log p(z) + √s ξ with the teacher's score at the first step of its grid,
+∇log p_τ₁(z) ≈ −ε̂_θ(z, τ₁ | C) / √(1 − ᾱ_τ₁) (our choice of τ: the supplement names no
+time; τ₁ = 1/T is the closest to data at which the teacher was trained).
+
 The sampler is written against small callables (:class:`SamplerParts`) so the student, the
 CTMC, the energies and the surrogate plug in without this file knowing their classes.
 """
@@ -79,6 +85,9 @@ class GuidanceConfig:
         w_cnt, w_hold: the S45 weights w_cnt, w_hold > 0 (the paper learns them in the
             student's phase 2; until a student checkpoint records learned values these are
             used). With 1, 1 the gate is the CTMC's contact probability π(contact) + π(hold).
+        langevin_steps, langevin_step_size: the optional micro-Langevin refinement with the
+            teacher's score after the last Heun step (:func:`micro_langevin`; S4.4: 3 steps
+            of 10⁻³ when on; 0 steps, the default, turns it off).
     """
 
     eta_raw: float = 0.5
@@ -90,8 +99,13 @@ class GuidanceConfig:
     contact_gate: bool = True
     w_cnt: float = 1.0
     w_hold: float = 1.0
+    langevin_steps: int = 0
+    langevin_step_size: float = 1e-3
 
     def __post_init__(self) -> None:
+        if self.langevin_steps < 0 or not self.langevin_step_size > 0:
+            raise ConfigError(f"guidance.langevin_steps must be >= 0 and langevin_step_size > 0, got "
+                              f"{self.langevin_steps}, {self.langevin_step_size}")
         if self.eta_raw < 0 or self.eta_lat < 0 or self.max_raw_norm <= 0:
             raise ConfigError(f"guidance needs eta_raw, eta_lat >= 0 and max_raw_norm > 0, got "
                               f"{self.eta_raw}, {self.eta_lat}, {self.max_raw_norm}")
@@ -131,6 +145,23 @@ class SamplerTrace:
     raw_energy: list[torch.Tensor] = field(default_factory=list)
     latent_energy: list[torch.Tensor] = field(default_factory=list)
     occupancy: list[torch.Tensor] = field(default_factory=list)
+
+
+def micro_langevin(z: torch.Tensor, score: Callable[[torch.Tensor], torch.Tensor], steps: int, step_size: float,
+                   noise: Callable[[], torch.Tensor], entity_mask: torch.Tensor) -> torch.Tensor:
+    """Unadjusted Langevin refinement z ← z + (s/2) score(z) + √s ξ, ``steps`` times (module docstring).
+
+    Args:
+        z: (B, T, V, d) the sampler's z^(0).
+        score: z -> ∇_z log p(z), (B, T, V, d).
+        steps, step_size: number of steps and s.
+        noise: draws ξ ~ N(0, I) of z's shape (seeded per clip by the caller).
+        entity_mask: (B, V) present slots; absent slots stay exactly 0.
+    """
+    keep = entity_mask[:, None, :, None].to(z.dtype)
+    for _ in range(steps):
+        z = (z + 0.5 * step_size * score(z) + step_size ** 0.5 * noise().to(z)) * keep
+    return z
 
 
 def exact_jacobian_transpose(z: torch.Tensor, motion: dict, grads: dict) -> torch.Tensor:

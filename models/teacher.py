@@ -66,6 +66,13 @@ class DiffusionTeacher(nn.Module):
         c, u = out.chunk(2)
         return classifier_free_guidance(c, u, weight)
 
+    def score(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditions, entity_mask: torch.Tensor,
+              distances: torch.Tensor | None = None, weight: float = 1.0) -> torch.Tensor:
+        """∇_z log p_τ(z | C) ≈ −ε̂ / √(1 − ᾱ_τ) with this teacher's (guided) ε̂, 0 at absent slots."""
+        sigma = self.schedule._expand((1.0 - self.schedule.alpha_bar(tau)).sqrt(), z)
+        eps = self.guided_eps(z, tau, cond, entity_mask, distances, weight)
+        return -eps / sigma * entity_mask[:, None, :, None].to(z.dtype)
+
     def pf_velocity(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditions, entity_mask: torch.Tensor,
                     distances: torch.Tensor | None = None, weight: float = 1.0) -> torch.Tensor:
         """Eq. (S7) with this teacher's (guided) ε̂: dz/dτ of the probability-flow ODE."""

@@ -24,7 +24,7 @@ from sketch2colab.models.denoiser import DenoiserConfig, build_conditions
 from sketch2colab.models.denoiser.distances import distances_from_estimate
 from sketch2colab.models.diffusion import VPConfig
 from sketch2colab.models.flow import clean_estimate
-from sketch2colab.models.sampler import GuidedHeunSampler, SamplerParts
+from sketch2colab.models.sampler import GuidedHeunSampler, SamplerParts, micro_langevin
 from sketch2colab.models.teacher import per_clip_normal
 from sketch2colab.pipelines.config import config_from_dict, config_to_dict
 from sketch2colab.pipelines.student_guidance import GuidanceRuns, guided_parts, storyboard_targets
@@ -167,6 +167,7 @@ class StudentGenerator(RunGenerator):
         self.runs = GuidanceRuns.load(folder, info, self.frozen.decoder, self.sampling.guidance,
                                       self.model.num_phases, device)
         self.default_steps = {"heun": self.sampling.steps}
+        self._teacher: TeacherGenerator | None = None  # micro-Langevin's score, loaded on first use
 
     def default_step_count(self, sampler: str, dataset: str) -> int:
         """Q = 30 on CORE4D-format clips, 60 on InterHuman (S4.4; ``sampling.steps`` / ``steps_interhuman``)."""
@@ -213,9 +214,33 @@ class StudentGenerator(RunGenerator):
         keep = mask[:, None, :, None].float()
         z, pi, _ = sampler.sample(per_clip_normal(self.latent_shape, request.generators, self.device) * keep,
                                   request.steps)
+        if self.sampling.guidance.langevin_steps > 0:
+            z = self._refine(z, request)
         occupancy = (pi.cpu().numpy() if pi is not None
                      else np.zeros((len(request.generators), 0, 0), np.float32))
         return self._decoded(z, mask), occupancy
+
+
+    def _refine(self, z: torch.Tensor, request: SampleRequest) -> torch.Tensor:
+        """The optional micro-Langevin refinement with the teacher's score at τ₁ (``models.sampler``),
+        the teacher this student was distilled from (``teacher_checkpoint``), loaded on first use."""
+        if self._teacher is None:
+            if not self.info.get("teacher_checkpoint"):
+                raise InputFormatError(f"{self.folder}: micro-Langevin needs the student's teacher, and its "
+                                       f"config.json names none")
+            self._teacher = load_generator(self.info["teacher_checkpoint"], self.device)
+        teacher = self._teacher
+        _, cond, mask = teacher._prepare(request)
+        decode, model = teacher.frozen.decoder.decode, teacher.model
+        tau = torch.full((z.shape[0],), 1.0 / model.schedule.num_steps, device=z.device, dtype=z.dtype)
+
+        def score(x: torch.Tensor) -> torch.Tensor:
+            distances = distances_from_estimate(decode, x, mask)  # S12's D_q from x itself (≈ data at τ₁)
+            return model.score(x, tau, cond, mask, distances, request.guidance_weight)
+
+        g = self.sampling.guidance
+        return micro_langevin(z, score, g.langevin_steps, g.langevin_step_size,
+                              lambda: per_clip_normal(self.latent_shape, request.generators, self.device), mask)
 
 
 # The S4.6 baselines subclass the generators above, so their module is imported after them.

@@ -10,7 +10,7 @@ import torch
 
 from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.models.sampler import (GuidanceConfig, GuidedHeunSampler, SamplerParts,
-                                         exact_jacobian_transpose)
+                                         exact_jacobian_transpose, micro_langevin)
 
 B, T, V, D = 2, 5, 3, 4
 TARGET = torch.linspace(-1, 1, B * 2 * 8 * 3).reshape(B, 2, 8, 3)  # (B, H, N, 3)
@@ -115,6 +115,33 @@ def test_bad_guidance_config_is_refused():
         GuidanceConfig(jacobian="approx")
     with pytest.raises(ConfigError, match="eta_raw"):
         GuidanceConfig(eta_raw=-1)
+    with pytest.raises(ConfigError, match="langevin"):
+        GuidanceConfig(langevin_steps=-1)
+    with pytest.raises(ConfigError, match="langevin"):
+        GuidanceConfig(langevin_step_size=0.0)
+    assert GuidanceConfig().langevin_steps == 0  # off by default (S4.4)
+
+
+def test_micro_langevin_hand_computed():
+    """Two steps z ← z + (s/2) score(z) + √s ξ with score(z) = −z (the N(0, I) score), s = 0.04."""
+    z0 = torch.tensor([[[[1.0], [2.0]]]])  # (1, 1, 2, 1): slot 1 absent
+    draws = iter([torch.full_like(z0, 0.5), torch.full_like(z0, -1.0)])
+    mask = torch.tensor([[True, False]])
+    out = micro_langevin(z0, lambda z: -z, 2, 0.04, lambda: next(draws), mask)
+    first = 1.0 + 0.02 * -1.0 + 0.2 * 0.5       # 1.08
+    second = first + 0.02 * -first + 0.2 * -1.0  # 0.8584
+    assert out[0, 0, 0, 0].item() == pytest.approx(second)
+    assert out[0, 0, 1, 0].item() == 0.0
+
+
+def test_micro_langevin_samples_the_target_distribution():
+    """Many small steps on the score of N(μ = 2, σ² = 0.25) from N(0, 1): mean and variance arrive."""
+    g = torch.Generator().manual_seed(0)
+    z = torch.randn(4000, 1, 1, 1, generator=g)
+    out = micro_langevin(z, lambda x: -(x - 2.0) / 0.25, 400, 0.01,
+                         lambda: torch.randn(z.shape, generator=g), torch.ones(4000, 1, dtype=torch.bool))
+    assert out.mean().item() == pytest.approx(2.0, abs=0.03)
+    assert out.var().item() == pytest.approx(0.25 / (1 - 0.01 / (4 * 0.25)), rel=0.08)  # ULA: σ²/(1 − s/(4σ²))
 
 
 def test_the_literal_reading_of_line_14_would_climb_the_energy():

@@ -114,3 +114,21 @@ def test_per_clip_normal_uses_each_generator():
     a = per_clip_normal((3,), [torch.Generator().manual_seed(1), torch.Generator().manual_seed(2)])
     b = per_clip_normal((3,), [torch.Generator().manual_seed(2)])
     assert torch.equal(a[1], b[0])
+
+
+def test_score_is_minus_eps_over_sigma():
+    """∇ log p_τ ≈ −ε̂ / √(1 − ᾱ_τ) (micro-Langevin's score), zero at absent slots."""
+    teacher = make_teacher().eval()
+    z = torch.randn(2, T, H + O, D_LAT)
+    mask = torch.ones(2, H + O, dtype=torch.bool)
+    mask[1, -1] = False
+    tau = torch.tensor([0.001, 0.3])
+    cond = make_conditions()
+    with torch.no_grad():
+        eps = teacher.eps(z, tau, cond, mask)
+        score = teacher.score(z, tau, cond, mask)
+    sigma = (1.0 - VPSchedule(VPConfig()).alpha_bar(tau)).sqrt().float()
+    expected = -eps / sigma[:, None, None, None]
+    torch.testing.assert_close(score[0], expected[0])
+    torch.testing.assert_close(score[1, :, :-1], expected[1, :, :-1])
+    assert (score[1, :, -1] == 0).all()

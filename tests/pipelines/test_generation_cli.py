@@ -147,6 +147,16 @@ def test_student_distils_from_the_teacher_and_samples_with_guided_heun(teacher_r
     records = list(load_generation_records(out))
     assert {r.sampler for r in records} == {"heun"} and {r.steps for r in records} == {3}
     assert all(np.isfinite(c.positions).all() for c in load_motion_folder(out))
+    # the optional micro-Langevin refinement with the teacher's score (S4.4): seeded, and it moves the sample
+    refined = [teacher_run["root"] / f"gen-student-langevin{k}" for k in (0, 1)]
+    for folder in refined:
+        langevin = [str(folder) if a == str(out) else a for a in argv] + ["--set", "guidance.langevin_steps=3"]
+        assert main(langevin) == 0
+    plain = {c.clip_id: c.positions for c in load_motion_folder(out)}
+    first, second = ({c.clip_id: c.positions for c in load_motion_folder(f)} for f in refined)
+    assert first.keys() == plain.keys()
+    assert all(np.array_equal(first[k], second[k]) for k in first)
+    assert all(np.isfinite(first[k]).all() and not np.allclose(first[k], plain[k]) for k in first)
     assert main(argv[:-2] + ["--sampler", "ddpm"]) == 2  # a student integrates with heun only
     bad = sets[:-1] + [f"student.teacher_checkpoint={teacher_run['vqvae']}", f"student.train.out_dir={run}-bad"]
     assert _train("student", bad) == 2  # a VQ-VAE run is not a teacher
