@@ -39,6 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--teacher-steps", type=int, default=50, help="DDIM steps with --teacher-sampler ddim")
     p.add_argument("--student-steps", type=int, default=30, help="student Heun steps (default 30)")
     p.add_argument("--samples-per-clip", type=int, default=1, help="generations per test storyboard (default 1)")
+    p.add_argument("--trace-clips", type=int, default=4,
+                   help="storyboards traced per solver step for the energy-vs-step plot (default 4; 0: none)")
     p.add_argument("--split", default="test", help="split to sample and evaluate (default test)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.set_defaults(func=run)
@@ -53,5 +55,6 @@ def run(args: argparse.Namespace) -> int:
                              clips=args.clips,
                              overrides=tuple(args.overrides), teacher_sampler=args.teacher_sampler,
                              teacher_steps=args.teacher_steps, student_steps=args.student_steps,
-                             samples_per_clip=args.samples_per_clip, split=args.split, device=args.device)
+                             samples_per_clip=args.samples_per_clip, trace_clips=args.trace_clips,
+                             split=args.split, device=args.device)
     return run_experiment(opts)

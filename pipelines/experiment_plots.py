@@ -7,14 +7,17 @@
 - ``contact_timing.png``: contact onsets of the generated clips against the reference's
   (seconds, generated − reference; the first frame a clip enters contact), and the share of
   clips in contact around the reference onset with its contact window shaded gray.
-- Energy vs solver step: drawn only if the generated folders record per-step energies; the
-  generated-shard format does not (yet), and the report says so.
+- ``energy_trace.png``: energy vs solver step of the guided student — the raw energy
+  Σ λ_r(t) E_r of S50–S52 and the latent energy E_lat (S35) at each Heun step's state, median
+  over the traced clips (all seeds) with the IQR band, against the same student unguided
+  (η_raw = η_lat = 0); from the student rows' ``energy_trace.json`` (:mod:`.energy_trace`).
 
 Each function returns the Markdown lines for ``report.md`` (an image, or why it is absent).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Sequence
 
@@ -26,7 +29,8 @@ from sketch2colab.datasets.motion import MotionClip
 from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.models import metrics as M
 from sketch2colab.pipelines.evaluation.evaluate_stage import contact_frames, contact_probability_frames
-from sketch2colab.pipelines.experiment_stage import Row
+from sketch2colab.pipelines.energy_trace import median_and_band
+from sketch2colab.pipelines.experiment_stage import STUDENT, TRACE_FILE, Row
 from sketch2colab.pipelines.training.ctmc_data import object_boxes
 
 BINS = 10
@@ -172,6 +176,54 @@ def plot_contact_timing(groups: dict[str, list[Row]], refs: dict, split: str, bo
             f"contact around the reference onset (gray: after it). {summary or 'no generated clip entered contact.'}"]
 
 
+def _traces(rows: Sequence[Row]) -> dict[str, dict[str, list]]:
+    """{guided|unguided: {"t": (Q,), "raw": (Q, clips), "latent": (Q, clips)}} over every seed's trace."""
+    out: dict[str, dict[str, list]] = {}
+    for row in rows:
+        path = row.evaluation / TRACE_FILE
+        if not path.is_file():
+            continue
+        for name, trace in json.loads(path.read_text()).items():
+            entry = out.setdefault(name, {"t": trace["t"], "raw": [], "latent": []})
+            if trace["t"] != entry["t"]:
+                continue  # another step count: not averaged with the first seed's
+            for key in ("raw", "latent"):
+                if trace[key]:
+                    entry[key].append(np.asarray(trace[key]))
+    return {name: {"t": e["t"], **{k: np.concatenate(e[k], axis=1) if e[k] else None for k in ("raw", "latent")}}
+            for name, e in out.items()}
+
+
+def plot_energy_trace(rows: Sequence[Row], path: Path) -> list[str]:
+    """Energy vs solver step of the guided student against the same student unguided (module docstring)."""
+    traces = _traces(rows)
+    if "guided" not in traces:
+        return ["Energy vs solver step: no student energy trace (`--trace-clips 0`, or no student row)."]
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    summary = []
+    for ax, key, label in zip(axes, ("raw", "latent"), ("raw energy Σ λ_r(t) E_r (S50–S52)", "latent energy E_lat (S35)")):
+        for name, style in (("guided", "-"), ("unguided", "--")):
+            trace = traces.get(name)
+            if trace is None or trace[key] is None:
+                continue
+            t = np.asarray(trace["t"])
+            mid, lo, hi = median_and_band(trace[key])
+            ax.plot(t, mid, style, label=f"{name} (median)")
+            ax.fill_between(t, lo, hi, alpha=0.2)
+            summary.append(f"{label.split(' (')[0]} at the last step, {name}: {mid[-1]:.4g}")
+        ax.set_xlim(1.0, 0.0)  # sampling runs t from 1 (noise) down to 0 (data)
+        ax.set_xlabel("flow time t of the solver step (1 = noise → 0 = data)")
+        ax.set_title(label, fontsize=9)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    clips = traces["guided"]["raw"].shape[1] if traces["guided"]["raw"] is not None else 0
+    return [f"![energy vs solver step]({path.name}) — the guided student against itself unguided "
+            f"(η_raw = η_lat = 0), median and IQR over {clips} traced clips; " + "; ".join(summary) + "."]
+
+
 def write_plots(rows: Sequence[Row], motion_dir: Path, split: str, out_dir: Path) -> list[str]:
     """All plots into ``out_dir`` (the report's folder); returns the report's Markdown lines."""
     groups = _by_row([r for r in rows if r.key != "vqvae-reconstruction"])
@@ -184,6 +236,5 @@ def write_plots(rows: Sequence[Row], motion_dir: Path, split: str, out_dir: Path
     lines = plot_error_curves(groups, refs, split, plots / "error_curves.png")
     lines += plot_reliability(groups, refs, split, boxes, plots / "reliability.png")
     lines += plot_contact_timing(groups, refs, split, boxes, plots / "contact_timing.png")
-    lines.append("Energy vs solver step: not recorded — generated shards do not store the sampler's per-step "
-                 "energies (`models/sampler.py` SamplerTrace), so this plot is not drawn.")
+    lines += plot_energy_trace([r for r in rows if r.key == STUDENT], plots / "energy_trace.png")
     return [line.replace("](", "](plots/", 1) if line.startswith("![") else line for line in lines]

@@ -79,6 +79,7 @@ SEEDED_STAGES = ("teacher", "ctmc", "surrogate", "student")
 STAGE_KEYS = ("synth", "ingest", "storyboard", *SHARED_STAGES, *SEEDED_STAGES, *BASELINES.values(), "sample",
               "evaluate", "report")
 TEACHER, STUDENT, RECON = "teacher", "student", "vqvae-reconstruction"
+TRACE_FILE = "energy_trace.json"  # the student row's per-step energies, next to its evaluation
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,8 @@ class ExperimentOptions:
             steps, as in the paper; teacher_steps are the DDIM steps).
         student_steps: Heun steps of the student (30 as in the paper).
         samples_per_clip: generations per test storyboard.
+        trace_clips: storyboards whose guided student sampling is traced per solver step, guided
+            and unguided, for the energy-vs-step plot (:mod:`..energy_trace`; 0: no plot).
         split: the split sampled and evaluated.
         device: cpu or cuda.
     """
@@ -118,6 +121,7 @@ class ExperimentOptions:
     teacher_steps: int = 50
     student_steps: int = 30
     samples_per_clip: int = 1
+    trace_clips: int = 4
     split: str = "test"
     device: str = "cpu"
 
@@ -125,6 +129,8 @@ class ExperimentOptions:
         if self.seeds < 1 or self.clips < 1 or self.samples_per_clip < 1 or self.student_steps < 1:
             raise ConfigError(f"--seeds, --clips, --samples-per-clip and --student-steps must be >= 1, got "
                               f"{self.seeds}, {self.clips}, {self.samples_per_clip}, {self.student_steps}")
+        if self.trace_clips < 0:
+            raise ConfigError(f"--trace-clips must be >= 0, got {self.trace_clips}")
         if self.ablations not in ("none", "sampling", "all"):
             raise ConfigError(f"--ablations must be none, sampling or all, got {self.ablations!r}")
         if self.baselines not in ("none", "all"):
@@ -332,6 +338,7 @@ def generated_rows(opts: ExperimentOptions) -> list[Row]:
 def sample_and_evaluate_steps(opts: ExperimentOptions) -> list[Step]:
     """Sampling (or reconstructing) and evaluating every generated row."""
     from sketch2colab.pipelines import reconstruction
+    from sketch2colab.pipelines.energy_trace import write_traces
 
     p = _layout(opts)
     steps = []
@@ -352,6 +359,14 @@ def sample_and_evaluate_steps(opts: ExperimentOptions) -> list[Step]:
             for item in ablation_sets.get(name, ()):
                 argv += ["--set", item]
             steps.append(Step(f"sample {row.key}{tag}", "sample", f"sample {row.name}", row.generated, argv))
+        if row.key == STUDENT and opts.trace_clips:
+            trace = row.evaluation / TRACE_FILE
+            steps.append(Step(f"energy trace {row.key}{tag}", "evaluate",
+                              f"trace the guidance energies per solver step, guided and unguided", trace,
+                              call=lambda r=row, out=trace: write_traces(
+                                  r.run, p["storyboard"], p["motion"], opts.split, opts.trace_clips, out, r.seed,
+                                  opts.device, steps=r.steps),
+                              done=lambda r=row, out=trace: _newer(out, r.generated / "meta" / "info.json")))
         steps.append(Step(f"evaluate {row.key}{tag}", "evaluate", f"evaluate {row.name}", row.evaluation,
                           ["evaluate", "--generated", str(row.generated), "--reference", str(p["motion"]),
                            "--storyboard", str(p["storyboard"]), "--out", str(row.evaluation), "--split", opts.split,
@@ -361,10 +376,14 @@ def sample_and_evaluate_steps(opts: ExperimentOptions) -> list[Step]:
     return steps
 
 
+def _newer(path: Path, than: Path) -> bool:
+    """``path`` exists and is not older than ``than`` (which exists)."""
+    return path.is_file() and than.is_file() and path.stat().st_mtime >= than.stat().st_mtime
+
+
 def _evaluated_after(row: Row) -> bool:
     """A finished evaluation newer than its generated folder's info.json."""
-    metrics, info = row.evaluation / "metrics.json", row.generated / "meta" / "info.json"
-    return metrics.is_file() and info.is_file() and metrics.stat().st_mtime >= info.stat().st_mtime
+    return _newer(row.evaluation / "metrics.json", row.generated / "meta" / "info.json")
 
 
 def build_plan(opts: ExperimentOptions) -> list[Step]:

@@ -17,6 +17,7 @@ from sketch2colab.datasets.shard_folder import list_shards
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS
 from sketch2colab.pipelines.experiment_report import S5_ROWS, S7_ROWS, summarize
+from sketch2colab.pipelines.energy_trace import UNGUIDED
 from sketch2colab.pipelines.experiment_stage import (BASELINES, RETRAIN_ABLATIONS, SAMPLING_ABLATIONS,
                                                      ExperimentOptions, build_plan, generated_rows)
 from sketch2colab.pipelines.training import harness
@@ -105,7 +106,17 @@ def test_experiment_writes_every_table_and_column(experiment):
                f"the core4d folder; this" in report
     assert "RetrievAdapt and Sketch2Anim-INT: trained on this experiment's one dataset (core4d" in report
     assert (out / "plots" / "error_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "Energy vs solver step: not recorded" in report
+    assert (out / "plots" / "energy_trace.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "![energy vs solver step](plots/energy_trace.png) — the guided student against itself unguided" in report
+    traces = json.loads((out / "eval" / "seed-0" / "student" / "energy_trace.json").read_text())
+    assert set(traces) == {"guided", "unguided"} and traces["unguided"]["overrides"][-2:] == list(UNGUIDED)
+    for trace in traces.values():  # --student-steps 2: the states at t = 1 and t = 1/2, per traced clip
+        assert trace["steps"] == 2 and trace["t"] == [1.0, 0.5] and 1 <= len(trace["clip_ids"]) <= 4
+        for key in ("raw", "latent"):
+            values = np.asarray(trace[key])
+            assert values.shape == (2, len(trace["clip_ids"])) and np.isfinite(values).all() and (values >= 0).all()
+    # the first state z^(Q) is the same seeded noise with or without guidance
+    np.testing.assert_allclose(traces["guided"]["raw"][0], traces["unguided"]["raw"][0], rtol=1e-5)
     assert len(EXTRA_COLUMNS) and (out / "metrics.csv").read_text().startswith("method,")
 
 
@@ -219,8 +230,10 @@ def test_all_ablations_retrain_the_student_and_the_ctmc_where_they_say(tmp_path)
     assert "student.model.num_phases=3" in full.argv
     ctmc = next(s for s in plan if s.out == ctmc_dir)
     assert "ctmc.model.num_states=2" in ctmc.argv and ctmc.argv[1] == "ctmc"
-    rows = [s for s in plan if s.stage == "evaluate"]
+    rows = [s for s in plan if s.stage == "evaluate" and s.name.startswith("evaluate ")]
     assert len(rows) == 1 + 2 * (2 + len(BASELINES) + len(SAMPLING_ABLATIONS) + len(RETRAIN_ABLATIONS))
+    traces = [s.name for s in plan if s.stage == "evaluate" and s.name.startswith("energy trace")]
+    assert traces == ["energy trace student (seed 0)", "energy trace student (seed 1)"]  # the full row per seed
 
 
 def test_baselines_train_per_seed_on_that_seeds_teacher_and_sample_like_the_paper(tmp_path):
