@@ -5,7 +5,8 @@ What it does, in one run:
 1. Realistic inputs from the project's own chain: ``s2c synth`` CORE4D-format data ->
    ``s2c ingest`` (120-frame windows, object table with 32³ SDF grids) -> the storyboard
    synthesis of Supp. S4.1 for every batch entry (its own seed, so every entry has its own
-   drawn strokes). The batch (``--clips``, default 64) cycles through the ingested windows:
+   drawn strokes). The batch (``--clips``, default 8: the loop reference takes ~30-40 s per clip
+   on one core) cycles through the ingested windows:
    2 humans × 120 frames × 1 object each, 3, 4 or 5 keyframes in turn (``keyframes.num_keyframes`` = (K, K)),
    8 trajectory joints per human drawn as 1–3 strokes (the storyboard
    defaults otherwise).
@@ -36,7 +37,7 @@ Threads: ``torch.set_num_threads(--threads)`` for both (default 1). On a machine
 are busy with other work, more intra-op threads can be much slower, not faster: every
 parallel op waits for its slowest, descheduled thread.
 
-Usage: ``python benchmarks/energies.py [--clips 64] [--threads 1] [--repeats 5]
+Usage: ``python benchmarks/energies.py [--clips 8] [--threads 1] [--repeats 5]
 [--check-clips 8] [--workdir DIR]``.
 """
 
@@ -199,7 +200,7 @@ def stress_check(clips: list[MotionClip], objects: dict, cfg: E.EnergyConfig) ->
 
 def _arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--clips", type=int, default=64)
+    parser.add_argument("--clips", type=int, default=8, help="batch size (default 8)")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch.set_num_threads for both implementations")
     parser.add_argument("--repeats", type=int, default=5, help="timed batched passes")
