@@ -80,9 +80,10 @@ def test_drawn_storyboards_truth_below_the_mean_of_noisy_copies(reports, source)
 def test_ground_truth_penetration_is_the_generators_body_object_overlap(ground_truth_clips,
                                                                           one_torch_thread):
     # against the floor and the other body the truth is exactly clear. With the object it is
-    # not, and should not be: the generator's crouch puts heads into the objects people lift
-    # (head joints up to 7 cm inside the mesh by exact distance; 98 % of E_pen(truth) comes
-    # from the head and neck capsules, see benchmarks/energies_ground_truth.py)
+    # nearly so: the generator squat-lifts rather than stooping over what it reaches for, but
+    # where the squat would leave the hands short the neck comes within its capsule radius of
+    # the object (benchmarks/energies_ground_truth.py: the deepest head joint 44.5 mm inside on
+    # 28 clips, median E_pen(truth) 3.9e-7; before the squat lift 155.8 mm and 2.1e-5)
     clips, boards, objects = ground_truth_clips["core4d"]
     motion = ground_truth_motion(clips)
     targets = build_guidance_targets(boards, objects, [c.object_names for c in clips],
@@ -90,3 +91,7 @@ def test_ground_truth_penetration_is_the_generators_body_object_overlap(ground_t
     without_objects = penetration_energy(motion["positions"], targets.s_3d,
                                          human_mask=targets.human_mask)
     assert (without_objects < 1e-12).all()
+    with_objects = penetration_energy(motion["positions"], targets.s_3d, motion["object_poses"],
+                                      targets.object_points, targets.grids, targets.object_mask,
+                                      human_mask=targets.human_mask)
+    assert (with_objects < 1e-5).all(), with_objects
