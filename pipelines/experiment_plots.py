@@ -202,7 +202,8 @@ def plot_energy_trace(rows: Sequence[Row], path: Path) -> list[str]:
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     summary = []
-    for ax, key, label in zip(axes, ("raw", "latent"), ("raw energy Σ λ_r(t) E_r (S50–S52)", "latent energy E_lat (S35)")):
+    labels = ("raw energy Σ λ_r(t) E_r (S50–S52)", "latent energy E_lat (S35)")
+    for ax, key, label in zip(axes, ("raw", "latent"), labels):
         for name, style in (("guided", "-"), ("unguided", "--")):
             trace = traces.get(name)
             if trace is None or trace[key] is None:
@@ -211,7 +212,7 @@ def plot_energy_trace(rows: Sequence[Row], path: Path) -> list[str]:
             mid, lo, hi = median_and_band(trace[key])
             ax.plot(t, mid, style, label=f"{name} (median)")
             ax.fill_between(t, lo, hi, alpha=0.2)
-            summary.append(f"{label.split(' (')[0]} at the last step, {name}: {mid[-1]:.4g}")
+            summary.append(f"{label.split(' (')[0]} at t = {t[-1]:.3g}, {name}: {mid[-1]:.4g}")
         ax.set_xlim(1.0, 0.0)  # sampling runs t from 1 (noise) down to 0 (data)
         ax.set_xlabel("flow time t of the solver step (1 = noise → 0 = data)")
         ax.set_title(label, fontsize=9)

@@ -362,7 +362,7 @@ def sample_and_evaluate_steps(opts: ExperimentOptions) -> list[Step]:
         if row.key == STUDENT and opts.trace_clips:
             trace = row.evaluation / TRACE_FILE
             steps.append(Step(f"energy trace {row.key}{tag}", "evaluate",
-                              f"trace the guidance energies per solver step, guided and unguided", trace,
+                              "trace the guidance energies per solver step, guided and unguided", trace,
                               call=lambda r=row, out=trace: write_traces(
                                   r.run, p["storyboard"], p["motion"], opts.split, opts.trace_clips, out, r.seed,
                                   opts.device, steps=r.steps),

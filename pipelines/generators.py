@@ -220,7 +220,6 @@ class StudentGenerator(RunGenerator):
                      else np.zeros((len(request.generators), 0, 0), np.float32))
         return self._decoded(z, mask), occupancy
 
-
     def _refine(self, z: torch.Tensor, request: SampleRequest) -> torch.Tensor:
         """The optional micro-Langevin refinement with the teacher's score at τ₁ (``models.sampler``),
         the teacher this student was distilled from (``teacher_checkpoint``), loaded on first use."""
