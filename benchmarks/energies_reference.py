@@ -229,17 +229,20 @@ def interaction_terms(pos: torch.Tensor, poses: torch.Tensor, clip: dict,
     return contact / max(count, 1), spacing / max(sp_count, 1)
 
 
+def _foot_length(pos: torch.Tensor, h: int, side: int) -> torch.Tensor:
+    """Frame-mean ankle–foot bone length of one foot."""
+    return torch.linalg.vector_norm(pos[h, :, FEET[side]] - pos[h, :, ANKLES[side]], dim=-1).mean()
+
+
 def heel_height(pos: torch.Tensor, h: int, side: int) -> torch.Tensor:
     """h_heel of one foot: its frame-mean ankle–foot length times the rest fraction."""
-    bone = pos[h, :, FEET[side]] - pos[h, :, ANKLES[side]]
-    return torch.linalg.vector_norm(bone, dim=-1).mean() * HEEL_HEIGHT_FRACTIONS[side]
+    return _foot_length(pos, h, side) * HEEL_HEIGHT_FRACTIONS[side]
 
 
 def toe_height(pos: torch.Tensor, h: int, side: int) -> torch.Tensor:
     """d of one foot: its toe joint's height above the sole, frame-mean foot length times the
     rest fraction."""
-    bone = pos[h, :, FEET[side]] - pos[h, :, ANKLES[side]]
-    return torch.linalg.vector_norm(bone, dim=-1).mean() * TOE_HEIGHT_FRACTIONS[side]
+    return _foot_length(pos, h, side) * TOE_HEIGHT_FRACTIONS[side]
 
 
 def floor_below_zero(pos: torch.Tensor, humans: list[int]) -> torch.Tensor:

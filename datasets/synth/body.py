@@ -266,7 +266,7 @@ class _Drive:
     shift: np.ndarray      # (N,) total lateral shift, metres (+ left)
     gaze_twist: np.ndarray  # (N,) chest yaw towards the look target, rad
     fps: float
-    upright: np.ndarray | float = 0.0  # (N,) squat-lift share of the crouch (``torso.stoop``)
+    upright: np.ndarray    # (N,) squat-lift share of the crouch (``torso.stoop``), 0 = stoop first
 
 
 def _torso_locals(d: _Drive, crouch: np.ndarray, frames: np.ndarray | slice = slice(None)):
@@ -274,7 +274,7 @@ def _torso_locals(d: _Drive, crouch: np.ndarray, frames: np.ndarray | slice = sl
     (..., n, 3) for crouch (..., n) on ``frames`` (step 2)."""
     c, shape = d.controls, d.shape
     sit = c.sit[frames]
-    upright = d.upright[frames] if np.ndim(d.upright) else d.upright
+    upright = d.upright[frames]
     rot = torso.pelvis_rotation(d.pelvis_yaw[frames], crouch, sit, d.shift[frames], upright)
     hips = np.stack([rot @ shape.offsets[h] for h, _, _, _ in LEGS], axis=-3)  # (..., 2, n, 3)
     reach = np.array([0.995 * (shape.bone(k) + shape.bone(a)) for _, k, a, _ in LEGS])
@@ -347,7 +347,7 @@ def _crouch_search(d: _Drive, targets: np.ndarray, weights: np.ndarray, active: 
 
 
 def _crouch_curve(d: _Drive, targets: np.ndarray, weights: np.ndarray,
-                  obstacle: Obstacle | None = None) -> tuple[np.ndarray, np.ndarray | float]:
+                  obstacle: Obstacle | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(N,) crouch in [0, 1] and the (N,) squat-lift share ``upright`` (step 2 of the module
     docstring; searched where a hand reaches, then held and smoothed over time).
 
@@ -493,7 +493,7 @@ def _drive(shape, style, root, controls, fps) -> _Drive:
     return _Drive(shape=shape, style=style, root=root, controls=controls, plan=plan,
                   pelvis_xz=root[:, :2] + shift[:, None] * left, pelvis_yaw=root[:, 2] + pelvis_turn,
                   shift=shift, gaze_twist=gaussian_filter1d(gaze_twist, 0.1 * fps, mode="nearest"),
-                  fps=fps)
+                  fps=fps, upright=np.zeros(len(root)))
 
 
 def _clear_head(chest: np.ndarray, neck_pos: np.ndarray, neck: np.ndarray, shape: BodyShape,

@@ -100,7 +100,6 @@ class TeacherStage:
             **self.frozen.describe()})
 
 
-
 def eps_mse_own_shuffled_none(net: nn.Module, loader: DataLoader, inputs, none_key: str = "eps_mse_uncond"
                               ) -> dict[str, float]:
     """Val ε-MSE of an ε-predicting ``net`` (``net.schedule``, ``net.eps``) at :data:`EVAL_TAUS`
@@ -123,6 +122,7 @@ def eps_mse_own_shuffled_none(net: nn.Module, loader: DataLoader, inputs, none_k
                 sums[key] += float(masked_mse(net.eps(z, tau, c, mask), noise, mask)) * b
         count += b * len(EVAL_TAUS)
     return {k: v / count for k, v in sums.items()} if count else {}
+
 
 def _unwrap(model: nn.Module) -> nn.Module:
     return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
