@@ -243,25 +243,31 @@ def rotate_translate(features: torch.Tensor, yaw: torch.Tensor, shift: torch.Ten
         yaw: (B,) radians; shift: (B, 3) metres (its y is ignored: the floor stays at y = 0).
         max_humans: number of human slots.
     """
-    c, s, zero, one = torch.cos(yaw), torch.sin(yaw), torch.zeros_like(yaw), torch.ones_like(yaw)
-    rot = torch.stack([c, zero, s, zero, one, zero, -s, zero, c], -1).reshape(-1, 1, 1, 3, 3)  # (B, 1, 1, 3, 3)
+    zero = torch.zeros_like(yaw)
+    c, s = torch.cos(yaw)[:, None, None, None], torch.sin(yaw)[:, None, None, None]  # (B, 1, 1, 1)
     shift = shift * torch.tensor([1.0, 0.0, 1.0], dtype=shift.dtype, device=shift.device)
     move = shift[:, None, None, :]  # (B, 1, 1, 3)
 
-    def turn(x: torch.Tensor) -> torch.Tensor:  # (B, S, N, M*3) -> same, each 3-vector rotated
-        return (rot @ x.reshape(*x.shape[:3], -1, 3).transpose(-1, -2)).transpose(-1, -2).reshape(x.shape)
+    def turn(x: torch.Tensor, axis: int = -1) -> torch.Tensor:
+        """Each 3-vector along ``axis`` of (B, S, N, ..., 3, ...) turned by R_y(yaw): (c x + s z, y, c z - s x)."""
+        x0, x1, x2 = x.unbind(axis)
+        cb, sb = (t.reshape(t.shape + (1,) * (x0.ndim - 4)) for t in (c, s))
+        return torch.stack([cb * x0 + sb * x2, x1, cb * x2 - sb * x0], axis)
+
+    def turn_flat(x: torch.Tensor) -> torch.Tensor:  # (B, S, N, M*3) -> same
+        return turn(x.reshape(*x.shape[:3], -1, 3)).reshape(x.shape)
 
     hum, obj = features[:, :max_humans], features[:, max_humans:]
     six = hum[..., HUMAN_ROT].reshape(*hum.shape[:3], NUM_JOINTS, 3, 2)  # the first two columns of R
-    six = (rot[:, :, :, None] @ six).reshape(*hum.shape[:3], -1)
-    hum = torch.cat([turn(hum[..., HUMAN_ROOT]) + move, turn(hum[..., HUMAN_LOCAL]), turn(hum[..., HUMAN_VEL]),
-                     six, hum[..., HUMAN_CONTACT.start:]], dim=-1)
+    six = turn(six, axis=-2).reshape(*hum.shape[:3], -1)
+    hum = torch.cat([turn_flat(hum[..., HUMAN_ROOT]) + move, turn_flat(hum[..., HUMAN_LOCAL]),
+                     turn_flat(hum[..., HUMAN_VEL]), six, hum[..., HUMAN_CONTACT.start:]], dim=-1)
     half = yaw / 2
     q_yaw = torch.stack([torch.cos(half), zero, torch.sin(half), zero], -1)[:, None, None]  # (B, 1, 1, 4)
     quat = Qmul(q_yaw.expand(*obj.shape[:3], 4), obj[..., 3:7])
     quat = quat * torch.where(quat[..., :1] < 0, -1.0, 1.0)
-    anchors = turn(obj[..., OBJECT_ANCHORS]) + move.repeat(1, 1, 1, NUM_ANCHORS)
-    obj = torch.cat([turn(obj[..., :3]) + move, quat, anchors, obj[..., OBJECT_WIDTH:]], dim=-1)
+    anchors = turn_flat(obj[..., OBJECT_ANCHORS]) + move.repeat(1, 1, 1, NUM_ANCHORS)
+    obj = torch.cat([turn_flat(obj[..., :3]) + move, quat, anchors, obj[..., OBJECT_WIDTH:]], dim=-1)
     return torch.cat([hum, obj], dim=1)
 
 

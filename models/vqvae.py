@@ -55,6 +55,9 @@ class VQVAEConfig:
     kmeans_init: bool = True
     kmeans_iters: int = 10
     dead_code_ratio: float = 0.1
+    rotation_trick: bool = True  # the library's default gradient through the quantiser (Fifty et al.
+    # 2024); False = plain straight-through, which trained worse per step here (10 wall min, 2 threads:
+    # 55.4 mm in 1962 steps vs 48.4 mm with it, benchmarks/vqvae_recon.py)
     weight_root: float = 1.0
     weight_positions: float = 1.0
     weight_rotations: float = 1.0
@@ -159,7 +162,7 @@ class MotionVQVAE(nn.Module):
             dim=c.latent_dim, codebook_size=tuple(c.codebook_sizes), num_quantizers=c.num_levels,
             decay=c.codebook_decay, commitment_weight=c.commitment_weight, kmeans_init=c.kmeans_init,
             kmeans_iters=c.kmeans_iters, dead_code_threshold_ratio=c.dead_code_ratio,
-            sync_codebook=distributed)
+            rotation_trick=c.rotation_trick, sync_codebook=distributed)
         self.freeze_codebooks = False  # True: no EMA update / dead-code replacement even in train mode
         self.dec_mixer = EntityMixer(c.latent_dim, c.entity_heads)
         self.decoder = _temporal_stack(c.latent_dim, c.width, c.width, c.res_blocks, c.num_down, up=True)
@@ -194,8 +197,10 @@ class MotionVQVAE(nn.Module):
         levels: list[torch.Tensor] = []
         hooks = [layer.register_forward_hook(lambda _mod, _inp, out: levels.append(out[0].detach()))
                  for layer in self.quantizer.layers]
+        # With every slot present the library's masked path gives the same result at more cost.
+        lib_mask = None if bool(token_mask.all()) else token_mask
         try:
-            z, indices, commit = self.quantizer(latents.reshape(b, t * v, d), mask=token_mask,
+            z, indices, commit = self.quantizer(latents.reshape(b, t * v, d), mask=lib_mask,
                                                 freeze_codebook=self.freeze_codebooks)
         finally:
             for hook in hooks:

@@ -268,19 +268,24 @@ def why_no_items(dataset: MotionWindowDataset, split: str) -> str:
 
 
 def _pad_axis(arrays: list[np.ndarray], axis: int, size: int) -> np.ndarray:
-    """Stack arrays after zero-padding ``axis`` to ``size``."""
-    out = []
-    for a in arrays:
-        pad = [(0, 0)] * a.ndim
-        pad[axis] = (0, size - a.shape[axis])
-        out.append(np.pad(a, pad))
-    return np.stack(out)
+    """Stack arrays after zero-padding ``axis`` to ``size`` (into one preallocated array)."""
+    shape = list(arrays[0].shape)
+    shape[axis] = size
+    out = np.zeros((len(arrays), *shape), dtype=np.result_type(*arrays))
+    for i, a in enumerate(arrays):
+        if a.shape[:axis] + a.shape[axis + 1:] != arrays[0].shape[:axis] + arrays[0].shape[axis + 1:]:
+            raise ValueError(f"arrays differ beyond axis {axis}: {a.shape} vs {arrays[0].shape}")
+        index = [slice(None)] * a.ndim
+        index[axis] = slice(0, a.shape[axis])
+        out[(i, *index)] = a
+    return out
 
 
 def collate_batch(items: list[dict], max_humans: int, max_objects: int) -> dict:
     """Stack items, padding entities to the slots and keyframes to the batch maximum.
 
-    Returns tensors: features (B, V, N, D), entity_mask (B, V); positions (B, H, N, 22, 3),
+    Returns clip_id and text (B,) lists (the clip's text or action label, for the optional text
+    route) and tensors: features (B, V, N, D), entity_mask (B, V); positions (B, H, N, 22, 3),
     object_poses (B, O, N, 7), object_anchors (B, O, N, K_o, 3); with storyboards also
     kf_* (B, K, H, ...), kf_mask (B, K), tr_* (B, S, ...), sil (B, O, K, s, s), obj_3d
     (B, O, K, D_o), obj_mask (B, O), intrinsics, world_to_camera, orthographic.

@@ -150,10 +150,11 @@ class ModelEMA:
     def update(self, model: nn.Module) -> None:
         self.updates += 1
         d = min(self.decay, (1 + self.updates) / (10 + self.updates))
-        for e, p in zip(self.module.parameters(), model.parameters()):
-            e.lerp_(p.detach(), 1.0 - d)
-        for e, b in zip(self.module.buffers(), model.buffers()):
-            e.copy_(b)
+        # one multi-tensor kernel each, not a Python loop over the tensors
+        torch._foreach_lerp_(list(self.module.parameters()), [p.detach() for p in model.parameters()], 1.0 - d)
+        buffers = list(zip(self.module.buffers(), model.buffers()))
+        if buffers:
+            torch._foreach_copy_([e for e, _ in buffers], [b for _, b in buffers])
 
 
 def _dist_info(device_name: str) -> tuple[int, int]:
@@ -334,7 +335,10 @@ def lr_factor(step: int, cfg: TrainConfig) -> float:
 
 def _optimizer(model: nn.Module, cfg: TrainConfig) -> tuple[torch.optim.Optimizer, Any]:
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
+    # The fused kernel (one pass over all parameters, not a loop over tensors) where torch has it
+    # for these tensors: the tiny models' steps are many small tensors (benchmarks/vqvae_step_speed.py).
+    fused = bool(params) and all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
+    opt = torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay, fused=fused)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
     return opt, sched
 

@@ -1,5 +1,6 @@
 """models/features.py, models/vqvae.py, models/latents.py."""
 
+import copy
 import math
 
 import numpy as np
@@ -251,3 +252,22 @@ def test_config_rejects_bad_values():
     with pytest.raises(ValueError, match="weights must be >= 0"):
         VQVAEConfig(weight_world=-1.0)
     assert math.isfinite(TINY.weight_acceleration_consistency)
+
+
+def test_a_batch_with_every_slot_present_quantises_as_the_masked_library_call():
+    """quantize() skips the library's masked path when nothing is padded: same codes, loss, codebooks."""
+    torch.manual_seed(0)
+    model = MotionVQVAE(VQVAEConfig(width=32, latent_dim=16, codebook_sizes=(16, 16, 16))).train()
+    twin = copy.deepcopy(model)
+    b, t, v, d = 4, 10, 3, 16
+    mask = torch.ones(b, v, dtype=torch.bool)
+    for step in range(3):  # k-means init, then EMA updates and dead-code replacement
+        x = torch.randn(b, t, v, d, generator=torch.Generator().manual_seed(step)) * (1 + step)
+        torch.manual_seed(step)
+        out = model.quantize(x, mask)
+        torch.manual_seed(step)
+        z, indices, commit = twin.quantizer(x.reshape(b, t * v, d), mask=torch.ones(b, t * v, dtype=torch.bool))
+        assert torch.equal(out["z"].reshape(b, t * v, d), z) and torch.equal(out["indices"].reshape(b, t * v, -1), indices)
+        assert float(out["commit_loss"]) == pytest.approx(float(commit.sum()))
+    mine, theirs = model.state_dict(), twin.state_dict()
+    assert all(torch.equal(mine[k], theirs[k]) for k in mine)
