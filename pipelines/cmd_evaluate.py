@@ -17,6 +17,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="REPORT_DIR", help="folder for the report")
     p.add_argument("--split", default="test", help="split to evaluate (default test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the R-Precision / Diversity draws")
+    p.add_argument("--protocol", choices=("average", "cross"), default=None,
+                   help="Average or Cross (Supp. S4.5); default: the one GEN_DIR was sampled under "
+                   "(`s2c sample --protocol`), and another is refused")
     p.add_argument("--label", default="generated", help="row name of the generated folder in the report")
     p.add_argument("--evaluator", default=None, metavar="RUN",
                    help="`s2c train evaluator` run trained on --reference: adds FID, R-Precision, MM Dist, "
@@ -29,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     embedder = load_evaluator(args.evaluator, args.reference) if args.evaluator else None
     evaluate(args.generated, args.reference, args.storyboard, args.out, args.split, embedder=embedder,
-             seed=args.seed, label=args.label)
+             seed=args.seed, label=args.label, protocol=args.protocol)
     print((Path(args.out) / "report.md").read_text())
     print(f"wrote {args.out} (metrics.json, metrics.csv, report.md)")
     return 0

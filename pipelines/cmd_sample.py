@@ -27,6 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--guidance-weight", type=float, default=1.6, help="classifier-free guidance ω (default 1.6)")
     p.add_argument("--samples-per-clip", type=int, default=1, help="samples per storyboard (default 1)")
     p.add_argument("--seed", type=int, default=0, help="global seed; sample seeds derive from it and the clip id")
+    p.add_argument("--protocol", choices=("average", "cross"), default="average",
+                   help="average (default): condition on the whole storyboard; cross: on the trajectories of "
+                   "one Cross joint subset per clip (pelvis, feet, head, wrists; Supp. S4.5), keyposes whole")
+    p.add_argument("--protocol-seed", type=int, default=0,
+                   help="seed of the Cross subsets (default 0; the same seed gives every model the same subsets)")
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--motion", default=None, metavar="MOTION_DIR",
@@ -46,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
 
     config = SampleConfig(split=args.split, clips=tuple(args.clips), sampler=args.sampler, steps=args.steps,
                           guidance_weight=args.guidance_weight, samples_per_clip=args.samples_per_clip,
-                          seed=args.seed, batch_size=args.batch_size, overrides=tuple(args.overrides))
+                          seed=args.seed, batch_size=args.batch_size, overrides=tuple(args.overrides),
+                          protocol=args.protocol, protocol_seed=args.protocol_seed)
     device = resolve_device(args.device)
     result = sample(args.checkpoint, args.storyboard, args.out, config, str(device), args.motion)
     rows = ", ".join(f"{k} {v}" for k, v in sorted(result.rows_per_split.items()))

@@ -37,10 +37,13 @@ from sketch2colab.datasets.motion_shards import load_motion_folder, load_motion_
 from sketch2colab.datasets.shard_folder import (FORMAT_VERSIONS, INFO_PATH, OBJECTS_PATH, FolderInfo, clip_seed,
                                                 code_version, fingerprint_files, list_shards, read_info,
                                                 write_info)
+from sketch2colab.models.metrics import cross_storyboard
 from sketch2colab.pipelines.generators import SampleRequest, load_generator
 from sketch2colab.pipelines.training.data import MotionWindowDataset, collate_batch
 from sketch2colab.storyboard.shards import KIND as STORYBOARD_KIND, read_storyboard_shard
 from sketch2colab.storyboard.types import Storyboard
+
+PROTOCOLS = ("average", "cross")  # Supp. S4.5; models/metrics/protocols.py
 
 
 @dataclass(frozen=True)
@@ -62,8 +65,12 @@ class SampleConfig:
     seed: int = 0
     batch_size: int = 16
     overrides: tuple[str, ...] = ()
+    protocol: str = "average"
+    protocol_seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.protocol not in PROTOCOLS:
+            raise InputFormatError(f"--protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
         if self.split not in SPLITS:
             raise InputFormatError(f"--split must be one of {SPLITS}, got {self.split!r}")
         if self.samples_per_clip < 1 or self.batch_size < 1:
@@ -118,6 +125,8 @@ def _check_resumable(out_dir: Path, info: FolderInfo) -> None:
             raise InputFormatError(f"{out_dir}: holds shards but no {INFO_PATH}; choose another --out")
         return
     old = read_info(out_dir, KIND)
+    if "sample" in old.config:  # folders sampled before the protocol settings existed: Average, seed 0
+        old.config["sample"] = {"protocol": "average", "protocol_seed": 0, **old.config["sample"]}
     if old.config != info.config or old.input_fingerprints != info.input_fingerprints:
         raise InputFormatError(f"{out_dir}: was sampled with other settings, checkpoint or storyboards; "
                                f"choose another --out or delete it to start over")
@@ -200,6 +209,8 @@ def run(checkpoint: str | Path, storyboard_dir: str | Path, out_dir: str | Path,
     plan = []
     for shard in shards:
         boards = [sb for sb in read_storyboard_shard(shard)[0] if not config.clips or sb.clip_id in config.clips]
+        if config.protocol == "cross":
+            boards = [cross_storyboard(sb, config.protocol_seed) for sb in boards]
         if boards:
             plan.append((shard.relative_to(storyboard_dir), boards))
     wanted = {sb.clip_id for _, boards in plan for sb in boards}

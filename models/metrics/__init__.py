@@ -24,14 +24,14 @@ from sketch2colab.models.metrics.objects import (
 )
 from sketch2colab.models.metrics.physics import foot_skate_energy, foot_skate_ratio, moving_average
 from sketch2colab.models.metrics.protocols import (
-    CROSS_SUBSETS, ProtocolMasks, average_protocol, cross_joint_mask, cross_protocol, cross_subset,
+    CROSS_SUBSETS, ProtocolMasks, average_protocol, cross_joint_mask, cross_protocol, cross_storyboard, cross_subset,
     trajectory_constraint_mask,
 )
 
 __all__ = [
     "Alignment", "CROSS_SUBSETS", "Error2D", "FAILURE_THRESHOLDS_M", "ProtocolMasks",
     "ReliabilityBins", "anchor_error", "average_protocol", "brier_score", "contact_f1",
-    "contact_f1_pooled", "cross_joint_mask", "cross_protocol", "cross_subset", "diversity",
+    "contact_f1_pooled", "cross_joint_mask", "cross_protocol", "cross_storyboard", "cross_subset", "diversity",
     "embedding_statistics", "euclidean_distance_matrix", "expected_calibration_error",
     "failure_rates", "fid", "foot_skate_energy", "foot_skate_ratio", "frechet_distance", "gather_keyframes",
     "keypose_error_2d", "keypose_error_3d", "masked_mean", "mean_over_clips",

@@ -8,18 +8,26 @@ A protocol turns a clip's storyboard constraints into two (B, H, N, J) masks: wh
 - **Cross**: per clip, one non-empty subset of the six Cross joints
   (``skeleton.CROSS_PROTOCOL_JOINTS`` = pelvis, left foot, right foot, head, left wrist, right
   wrist; 2⁶ − 1 = 63 subsets) is drawn uniformly with the clip's seed
-  ``clip_seed(global_seed, clip_id)``, so a clip always gets the same subset. The model is
-  conditioned on the subset's joints and errors are evaluated over all joints (default all 22;
-  ``evaluate_joints`` narrows it), both at the *constrained frames* of each human: the frames
-  where the storyboard constrains any of that human's joints. Conditioning values at those
-  entries come from the ground truth (as OmniControl's hints do), so a subset joint need not
-  have been drawn in the storyboard.
+  ``clip_seed(global_seed, clip_id)``, so a clip always gets the same subset (and every method
+  evaluated with the same ``global_seed`` the same subsets). The model is conditioned on the
+  subset's joints and errors are evaluated over all joints (default all 22; ``evaluate_joints``
+  narrows it) at the *constrained frames* of each human: the frames where the full storyboard
+  constrains any of that human's joints.
+
+  Our generators are conditioned on storyboards, not on per-joint hints, so "conditioned on the
+  subset" is a storyboard: :func:`cross_storyboard` keeps the joint trajectories of the subset
+  joints (their drawn strokes over their own active intervals; every Cross joint is a
+  trajectory joint, ``skeleton.TRAJECTORY_JOINTS``) and drops the others. The keyposes stay
+  whole — a keypose sketch is a drawing of the whole body, as in Sketch2Anim's Cross setting,
+  where the joint combination selects the trajectory controls. ``s2c sample --protocol cross``
+  samples from these storyboards and ``s2c evaluate --protocol cross`` measures Traj-2D / 3D
+  over all joints at the constrained frames; Key-2D / 3D are those of the whole keyposes.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import combinations
 
 import numpy as np
@@ -69,6 +77,17 @@ def cross_joint_mask(clip_ids: Sequence[str], global_seed: int) -> torch.Tensor:
     for row, clip_id in enumerate(clip_ids):
         mask[row, list(cross_subset(clip_id, global_seed))] = True
     return mask
+
+
+def cross_storyboard(storyboard: Storyboard, global_seed: int) -> Storyboard:
+    """The storyboard a model is conditioned on under the Cross protocol: the trajectories of the
+    clip's Cross subset joints (:func:`cross_subset`) and the whole keyposes (module docstring).
+
+    A subset joint the storyboard has no trajectory for (a config or hand-drawn storyboard
+    without it) conditions nothing; :func:`cross_protocol` still evaluates every joint.
+    """
+    subset = set(cross_subset(storyboard.clip_id, global_seed))
+    return replace(storyboard, trajectories=tuple(t for t in storyboard.trajectories if t.joint in subset))
 
 
 def average_protocol(constraint_mask: torch.Tensor) -> ProtocolMasks:

@@ -16,6 +16,11 @@ folder by ``reference_clip_id`` (several samples per storyboard are allowed), th
   top-1/2/3, MM Dist, Diversity and MModality (``models/metrics/distribution.py``) on its
   embeddings.
 
+Protocols (``models/metrics/protocols.py``): Average (the storyboard's constraints) or Cross — the
+generated folder must have been sampled under the protocol evaluated (``s2c sample --protocol``,
+recorded in its ``info.json`` with the subsets' seed); under Cross the trajectory columns
+cover all 22 joints at each human's constrained frames, and each clip's subset is recorded.
+
 Rows: the generated folder, and always the ground truth (the reference against itself) so a
 reader sees the floor of each column. Writes ``metrics.json`` (per clip and aggregate),
 ``metrics.csv`` (aggregate, one row per method) and ``report.md``.
@@ -31,10 +36,10 @@ import numpy as np
 import torch
 
 from sketch2colab.datasets.errors import InputFormatError
-from sketch2colab.datasets.generated_shards import load_generation_records
+from sketch2colab.datasets.generated_shards import KIND as GENERATED_KIND, load_generation_records
 from sketch2colab.datasets.motion import MotionClip
 from sketch2colab.datasets.motion_shards import load_motion_folder, load_motion_objects
-from sketch2colab.datasets.shard_folder import OBJECTS_PATH, atomic_write_json
+from sketch2colab.datasets.shard_folder import INFO_PATH, OBJECTS_PATH, atomic_write_json, read_info
 from sketch2colab.datasets.skeleton import PELVIS
 from sketch2colab.models import metrics as M
 from sketch2colab.models.energies import sample_object_surface, sdf_grids_from_records
@@ -222,19 +227,41 @@ def load_evaluator(run_dir: str | Path, reference_dir: str | Path) -> Embedder:
     return evaluator
 
 
-def evaluate_rows(inputs: EvaluationInputs, embedder: Embedder | None, seed: int) -> tuple[dict, dict]:
+def sampled_protocol(generated_dir: Path) -> tuple[str, int]:
+    """(protocol, Cross subsets' seed) a generated folder was sampled under; "average" for folders
+    without the record (sampled before it existed, or written by hand)."""
+    if not (generated_dir / INFO_PATH).is_file():
+        return "average", 0
+    sample = read_info(generated_dir, GENERATED_KIND).config.get("sample", {})
+    return str(sample.get("protocol", "average")), int(sample.get("protocol_seed", 0))
+
+
+def _protocol_fields(sb: Storyboard, ref: MotionClip, protocol: str, protocol_seed: int) -> tuple[dict, dict]:
+    """(clip_metrics keyword arguments, per-clip record) of one storyboard under the protocol."""
+    if protocol == "average":
+        return {}, {}
+    chi = torch.from_numpy(M.trajectory_constraint_mask(sb, ref.num_humans))[None]
+    masks = M.cross_protocol(chi, [sb.clip_id], protocol_seed)
+    joints = " ".join(str(j) for j in M.cross_subset(sb.clip_id, protocol_seed))
+    return {"evaluate_mask": masks.evaluate[0].numpy()}, {"cross_joints": joints}
+
+
+def evaluate_rows(inputs: EvaluationInputs, embedder: Embedder | None, seed: int, protocol: str = "average",
+                  protocol_seed: int = 0) -> tuple[dict, dict]:
     """Per-clip and aggregate metrics of the generated clips and of the ground-truth row."""
     per_clip: dict[str, list[dict]] = {"generated": [], "ground_truth": []}
     for clip, ref_id, occ in zip(inputs.generated, inputs.reference_ids, inputs.occupancies):
         ref, sb = inputs.references[ref_id], inputs.storyboards[ref_id]
-        row = {**clip_metrics(clip, ref, sb), "penetration": penetration_of(clip, inputs.objects),
+        kwargs, record = _protocol_fields(sb, ref, protocol, protocol_seed)
+        row = {**clip_metrics(clip, ref, sb, **kwargs), "penetration": penetration_of(clip, inputs.objects),
                **contact_diagnostics(clip, ref, occ, inputs.boxes)}
-        per_clip["generated"].append({"clip_id": clip.clip_id, "reference_clip_id": ref_id, **row})
+        per_clip["generated"].append({"clip_id": clip.clip_id, "reference_clip_id": ref_id, **record, **row})
     for ref_id in dict.fromkeys(inputs.reference_ids):
         ref, sb = inputs.references[ref_id], inputs.storyboards[ref_id]
-        row = {**clip_metrics(ref, ref, sb), "penetration": penetration_of(ref, inputs.objects),
+        kwargs, record = _protocol_fields(sb, ref, protocol, protocol_seed)
+        row = {**clip_metrics(ref, ref, sb, **kwargs), "penetration": penetration_of(ref, inputs.objects),
                **contact_diagnostics(ref, ref, np.zeros((0, 0)), inputs.boxes)}
-        per_clip["ground_truth"].append({"clip_id": ref_id, "reference_clip_id": ref_id, **row})
+        per_clip["ground_truth"].append({"clip_id": ref_id, "reference_clip_id": ref_id, **record, **row})
     gt_clips = [inputs.references[i] for i in dict.fromkeys(inputs.reference_ids)]
     aggregate = {
         "generated": {**_means(per_clip["generated"]),
@@ -253,17 +280,28 @@ def _means(rows: list[dict]) -> dict[str, float]:
 
 
 def run(generated_dir: str | Path, reference_dir: str | Path, storyboard_dir: str | Path, out_dir: str | Path,
-        split: str = "test", embedder: Embedder | None = None, seed: int = 0, label: str = "generated") -> dict:
-    """Evaluate and write ``metrics.json``, ``metrics.csv`` and ``report.md`` into ``out_dir``."""
+        split: str = "test", embedder: Embedder | None = None, seed: int = 0, label: str = "generated",
+        protocol: str | None = None) -> dict:
+    """Evaluate and write ``metrics.json``, ``metrics.csv`` and ``report.md`` into ``out_dir``.
+
+    ``protocol`` None: the one the generated folder was sampled under; another than that is refused.
+    """
     out_dir = Path(out_dir)
+    sampled, protocol_seed = sampled_protocol(Path(generated_dir))
+    if protocol is not None and protocol != sampled:
+        raise InputFormatError(f"{generated_dir}: was sampled under the {sampled} protocol; evaluate it with "
+                               f"--protocol {sampled}, or sample again with `s2c sample --protocol {protocol}`")
     inputs = load_inputs(Path(generated_dir), Path(reference_dir), Path(storyboard_dir), split)
-    per_clip, aggregate = evaluate_rows(inputs, embedder, seed)
+    per_clip, aggregate = evaluate_rows(inputs, embedder, seed, sampled, protocol_seed)
     out_dir.mkdir(parents=True, exist_ok=True)
     names = {"generated": label, "ground_truth": "ground truth"}
     atomic_write_json(out_dir / "metrics.json", {"split": split, "generated": str(generated_dir),
                                                  "reference": str(reference_dir), "storyboard": str(storyboard_dir),
+                                                 "protocol": sampled, "protocol_seed": protocol_seed,
                                                  "aggregate": {names[k]: v for k, v in aggregate.items()},
                                                  "per_clip": {names[k]: v for k, v in per_clip.items()}})
     rows = {names[k]: v for k, v in aggregate.items()}
-    write_report(out_dir, rows, title=f"Evaluation on the {split} split", notes=protocol_notes(rows))
+    how = (" (Cross protocol: each clip conditioned on the trajectories of one joint subset, seed "
+           f"{protocol_seed}; trajectory errors over all joints at the constrained frames)" if sampled == "cross" else "")
+    write_report(out_dir, rows, title=f"Evaluation on the {split} split{how}", notes=protocol_notes(rows))
     return aggregate

@@ -8,7 +8,7 @@ import torch
 
 from sketch2colab.datasets.skeleton import CROSS_PROTOCOL_JOINTS, HEAD, NUM_JOINTS, PELVIS, WRISTS
 from sketch2colab.models.metrics import (
-    CROSS_SUBSETS, ProtocolMasks, average_protocol, cross_joint_mask, cross_protocol, cross_subset,
+    CROSS_SUBSETS, ProtocolMasks, average_protocol, cross_joint_mask, cross_protocol, cross_storyboard, cross_subset,
     trajectory_constraint_mask, trajectory_error_3d,
 )
 from sketch2colab.storyboard.types import Camera, Storyboard, Trajectory
@@ -115,3 +115,21 @@ def test_trajectory_constraint_mask_from_storyboard():
     assert np.flatnonzero(chi[0, :, WRISTS[1]]).tolist() == [2, 3, 4]
     assert chi[1, :, PELVIS].all()
     assert int(chi.sum()) == 3 + 8
+
+
+def test_cross_storyboard_keeps_the_subset_trajectories_and_the_whole_keyposes():
+    from factories import make_storyboard
+
+    for clip_id in ("clip-000", "clip-001", "clip-002"):
+        sb = make_storyboard(clip_id=clip_id)
+        restricted = cross_storyboard(sb, global_seed=4)
+        subset = set(cross_subset(clip_id, 4))
+        assert {(t.human, t.joint) for t in restricted.trajectories} == {
+            (t.human, t.joint) for t in sb.trajectories if t.joint in subset}
+        humans = {t.human for t in sb.trajectories}
+        assert len(restricted.trajectories) == len(subset) * len(humans)  # every Cross joint is drawn per human
+        np.testing.assert_array_equal(restricted.keyposes_2d, sb.keyposes_2d)
+        np.testing.assert_array_equal(restricted.keypose_visibility, sb.keypose_visibility)
+        assert restricted.s_2d == sb.s_2d and restricted.camera is sb.camera
+        again = cross_storyboard(sb, global_seed=4)
+        assert [(t.human, t.joint) for t in again.trajectories] == [(t.human, t.joint) for t in restricted.trajectories]

@@ -12,22 +12,34 @@ from sketch2colab.datasets.generated_shards import (KIND, GenerationRecord, gene
                                                     write_generated_shard)
 from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, FolderInfo, shard_path, write_info
+from sketch2colab.datasets.skeleton import JOINT_INDEX, TRAJECTORY_JOINTS
+from sketch2colab.models.metrics import cross_subset
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.evaluation.evaluate_stage import contact_frames, contact_probability_frames
 from sketch2colab.pipelines.evaluation.report import format_value
 from sketch2colab.pipelines.training.ctmc_data import object_boxes
 
+NECK = JOINT_INDEX["neck"]
 
-def _generated(folder, clips, shift=(0.0, 0.0, 0.0), frames=None):
-    """A generated folder holding copies of ``clips`` (split val), translated by ``shift`` metres."""
-    write_info(folder, FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="sample", code_version="0"))
+
+def _generated(folder, clips, shift=(0.0, 0.0, 0.0), frames=None, joint=None, protocol=None):
+    """A generated folder holding copies of ``clips`` (split val), translated by ``shift`` metres
+    (only ``joint`` of the humans if given, the objects not then); ``protocol`` (name, seed): the
+    sampling record ``s2c sample --protocol`` writes."""
+    config = {"sample": {"protocol": protocol[0], "protocol_seed": protocol[1]}} if protocol else {}
+    write_info(folder, FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="sample", code_version="0",
+                                  config=config))
     out, records = [], []
     for c in clips:
         d = np.asarray(shift, np.float32)
-        poses = c.object_poses.copy()
-        poses[..., :3] += d
-        gen = c.replace(clip_id=generated_clip_id(c.clip_id, 0), positions=c.positions + d, object_poses=poses,
-                        object_anchors=c.object_anchors + d)
+        poses, positions = c.object_poses.copy(), c.positions.copy()
+        if joint is None:
+            poses[..., :3] += d
+            positions += d
+        else:
+            positions[:, :, joint] += d
+        gen = c.replace(clip_id=generated_clip_id(c.clip_id, 0), positions=positions, object_poses=poses,
+                        object_anchors=c.object_anchors + (d if joint is None else 0.0))
         if frames is not None:
             gen = gen.window(0, frames, gen.clip_id)
         out.append(gen)
@@ -36,9 +48,9 @@ def _generated(folder, clips, shift=(0.0, 0.0, 0.0), frames=None):
     return folder
 
 
-def _evaluate(chain, generated, out):
+def _evaluate(chain, generated, out, *extra):
     return main(["evaluate", "--generated", str(generated), "--reference", str(chain["motion"]), "--storyboard",
-                 str(chain["storyboard"]), "--out", str(out), "--split", "val"])
+                 str(chain["storyboard"]), "--out", str(out), "--split", "val", *extra])
 
 
 def test_a_perfect_copy_scores_zero_control_error_and_fmd(training_chain, tmp_path):
@@ -67,14 +79,33 @@ def test_a_shifted_copy_reports_the_known_offset(training_chain, tmp_path):
     assert result["traj_2d"] > 0
 
 
+def test_cross_protocol_measures_every_joint_at_the_constrained_frames(training_chain, tmp_path):
+    """The neck (not a trajectory joint) moved 0.5 m: no Traj-3D error under Average, 0.5 m on
+    1 of the 22 joints evaluated under Cross; each clip's subset recorded."""
+    clips = list(load_motion_folder(training_chain["motion"], "val"))
+    assert NECK not in TRAJECTORY_JOINTS
+    results = {}
+    for protocol in ("average", "cross"):
+        gen = _generated(tmp_path / protocol, clips, shift=(0.5, 0.0, 0.0), joint=NECK, protocol=(protocol, 2))
+        assert _evaluate(training_chain, gen, tmp_path / f"report-{protocol}") == 0
+        results[protocol] = json.loads((tmp_path / f"report-{protocol}" / "metrics.json").read_text())
+    assert results["average"]["aggregate"]["generated"]["traj_3d"] == pytest.approx(0.0, abs=1e-6)
+    assert results["cross"]["aggregate"]["generated"]["traj_3d"] == pytest.approx(0.5 / 22, rel=1e-4)
+    assert results["cross"]["aggregate"]["ground truth"]["traj_3d"] == pytest.approx(0.0, abs=1e-6)
+    for row in results["cross"]["per_clip"]["generated"]:
+        assert row["cross_joints"] == " ".join(map(str, cross_subset(row["reference_clip_id"], 2)))
+    assert "cross_joints" not in results["average"]["per_clip"]["generated"][0]
+
+
 def test_bad_inputs_give_one_line_errors(training_chain, tmp_path, capsys):
     clips = list(load_motion_folder(training_chain["motion"], "val"))
     orphan = clips[0].replace(clip_id="nowhere:0:0")
     cases = [(_generated(tmp_path / "orphan", [orphan]), "nowhere:0:0"),
-             (_generated(tmp_path / "short", clips[:1], frames=clips[0].num_frames // 2), "frames")]
+             (_generated(tmp_path / "short", clips[:1], frames=clips[0].num_frames // 2), "frames"),
+             (_generated(tmp_path / "cross", clips[:1], protocol=("cross", 0)), "--protocol cross")]
     for folder, message in cases:
         capsys.readouterr()
-        assert _evaluate(training_chain, folder, tmp_path / "r") == 2
+        assert _evaluate(training_chain, folder, tmp_path / "r", "--protocol", "average") == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("error:") and message in err and "\n" not in err
 
