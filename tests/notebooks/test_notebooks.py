@@ -8,10 +8,14 @@ from collections import Counter
 from pathlib import Path
 
 import nbformat
+import numpy as np
 import pytest
 from factories import make_sb_motion_folder
 from nbclient import NotebookClient
 
+from sketch2colab.datasets.generated_shards import KIND, GenerationRecord, generated_clip_id, write_generated_shard
+from sketch2colab.datasets.motion_shards import load_motion_folder
+from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, FolderInfo, shard_path, write_info
 from sketch2colab.pipelines import storyboard_stage
 from sketch2colab.storyboard import StoryboardConfig, load_storyboard_folder
 
@@ -82,3 +86,40 @@ def test_inspect_storyboards_builds_its_own_tiny_folder_and_removes_it(tmp_path,
     assert _images(_cell(notebook, "shown = boards[:NUM_CLIPS]")) >= 1
     assert _text(_cell(notebook, "tiny_data.cleanup()")).startswith(f"removed {temp}/s2c-notebook-")
     assert not list(temp.glob("s2c-notebook-*"))
+
+
+def _generated_copies(folder: Path, motion: Path, split: str, shift: float) -> list:
+    """A generated folder of the split's clips moved ``shift`` metres along x (sample 0 each)."""
+    write_info(folder, FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="sample", code_version="0"))
+    clips, records = [], []
+    for c in load_motion_folder(motion, split):
+        clips.append(c.replace(clip_id=generated_clip_id(c.clip_id, 0), positions=c.positions + np.float32([shift, 0.0, 0.0])))
+        records.append(GenerationRecord(clips[-1].clip_id, c.clip_id, 0, 7, "heun", 30, 1.6, 0.25, np.zeros((0, 0))))
+    write_generated_shard(shard_path(folder, split, 0), clips, records)
+    return clips
+
+
+def test_play_generated_motion_shows_a_clip_its_records_and_its_error(storyboard_folder, tmp_path, monkeypatch):
+    motion = storyboard_folder.parent / "motion"
+    clips = _generated_copies(tmp_path / "gen", motion, "val", shift=0.25)
+    for name, value in (("GENERATED_DIR", tmp_path / "gen"), ("REFERENCE_DIR", motion),
+                        ("STORYBOARD_DIR", storyboard_folder), ("SPLIT", "val"), ("DEMO_DIR", tmp_path / "none")):
+        monkeypatch.setenv(f"S2C_{name}", str(value))
+    notebook = _execute("play_generated_motion.ipynb", tmp_path)
+    assert f"loaded {len(clips)} generated clips" in _text(_cell(notebook, "generated = {"))
+    html = _cell(notebook, "made = pd.DataFrame").outputs[0]["data"]["text/html"]
+    assert all(c.clip_id in html for c in clips) and "heun" in html
+    play = _cell(notebook, "frames = render_frames")
+    assert any("image/gif" in o.get("data", {}) for o in play.outputs)
+    assert f"played {clips[0].clip_id}: {clips[0].num_frames} frames" in _text(play)
+    assert _images(_cell(notebook, "picks = np.linspace")) == 1
+    errors = _text(_cell(notebook, "err = np.linalg.norm"))
+    assert "mean MPJPE 250.0 mm, mean pelvis error 250.0 mm" in errors  # every joint moved 0.25 m
+
+
+def test_play_generated_motion_says_what_to_run_without_a_folder(tmp_path, monkeypatch):
+    for name in ("GENERATED_DIR", "REFERENCE_DIR", "STORYBOARD_DIR"):
+        monkeypatch.delenv(f"S2C_{name}", raising=False)
+    monkeypatch.setenv("S2C_DEMO_DIR", str(tmp_path / "no-demo"))
+    with pytest.raises(Exception, match="s2c demo --out s2c-demo"):
+        _execute("play_generated_motion.ipynb", tmp_path)
