@@ -21,6 +21,7 @@ from safetensors.torch import load_file
 from sketch2colab.datasets.errors import InputFormatError
 from sketch2colab.models.align import condition_masks, latent_energy
 from sketch2colab.models.denoiser import DenoiserConfig, build_conditions
+from sketch2colab.models.evaluator_text import TextEmbeddingCache
 from sketch2colab.models.denoiser.distances import distances_from_estimate
 from sketch2colab.models.diffusion import VPConfig
 from sketch2colab.models.flow import clean_estimate
@@ -90,6 +91,8 @@ class RunGenerator:
         self.data = config_from_dict(DataConfig, info["data"], "data")
         self.oracle = bool(info.get("oracle_conditions", False))
         self.model_config = config_from_dict(DenoiserConfig, info["model"], "model")
+        # the optional text route embeds each clip's text with the frozen sentence encoder
+        self.text_cache = TextEmbeddingCache() if self.model_config.text_route else None
 
     def _load_weights(self, model: torch.nn.Module) -> torch.nn.Module:
         weights = self.folder / ("ema.safetensors" if (self.folder / "ema.safetensors").is_file()
@@ -114,7 +117,7 @@ class RunGenerator:
     def _prepare(self, request: SampleRequest):
         batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v
                  for k, v in storyboard_only(request.batch, self.oracle).items()}
-        cond = build_conditions(batch, self.frozen.aligner, self.data.clip_frames, self.oracle)
+        cond = build_conditions(batch, self.frozen.aligner, self.data.clip_frames, self.oracle, self.text_cache)
         return batch, cond, batch["entity_mask"]
 
     def _decoded(self, z: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -6,6 +6,7 @@ import torch
 
 from sketch2colab.datasets.skeleton import TRAJECTORY_JOINTS
 from sketch2colab.models.denoiser import Conditions, DenoiserConfig, LatentUNet
+from sketch2colab.models.evaluator_text import TEXT_EMBED_DIM
 
 B, T, H, O, D_LAT, K, P, SIL, EMB = 2, 30, 2, 1, 16, 3, 12, 32, 32
 SMALL = dict(widths=(16, 24), heads=2, time_dim=32, route_dim=32, temporal_window=3)
@@ -21,7 +22,9 @@ def make_conditions(batch: int = B, seed: int = 0) -> Conditions:
         path_interval=torch.tensor([0.1, 0.8]).expand(batch, s, 2).clone(),
         path_mask=torch.ones(batch, s, dtype=torch.bool), silhouette_features=torch.randn(batch, O, K, SIL, generator=g),
         object_mask=torch.ones(batch, O, dtype=torch.bool), embeddings=torch.randn(batch, 3, EMB, generator=g),
-        embedding_mask=torch.ones(batch, 3, dtype=torch.bool), keep=torch.ones(batch, dtype=torch.bool))
+        embedding_mask=torch.ones(batch, 3, dtype=torch.bool), keep=torch.ones(batch, dtype=torch.bool),
+        text=torch.nn.functional.normalize(torch.randn(batch, TEXT_EMBED_DIM, generator=g), dim=-1),
+        text_mask=torch.ones(batch, dtype=torch.bool))
 
 
 def make_net(seed: int = 0, **overrides) -> LatentUNet:

@@ -13,13 +13,19 @@ Notation (code -> paper):
     paths_3d (B, S, P, 3)         -> T̂_3D^(h,j), S = H · |TRAJECTORY_JOINTS| slots (human-major)
     path_interval (B, S, 2)       -> [n_beg, n_end] over N − 1, in [0, 1]
     embeddings (B, 3, d_e)        -> s_kf^2D, s_tr^2D, s_o^2D
+    text (B, 384), text_mask (B,) -> the clip's frozen sentence embedding, when the optional text
+                                     route is used (zeros and False otherwise)
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
+from typing import Sequence
 
+import numpy as np
 import torch
+
+from sketch2colab.models.evaluator_text import TEXT_EMBED_DIM, TextEmbeddingCache, split_descriptions
 
 
 @dataclass(frozen=True)
@@ -42,6 +48,8 @@ class Conditions:
     embeddings: torch.Tensor
     embedding_mask: torch.Tensor
     keep: torch.Tensor
+    text: torch.Tensor
+    text_mask: torch.Tensor
 
     @property
     def batch_size(self) -> int:
@@ -68,22 +76,48 @@ class Conditions:
         return replace(self, **{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
 
+def clip_text_embeddings(texts: Sequence[str], cache: TextEmbeddingCache) -> tuple[torch.Tensor, torch.Tensor]:
+    """The text route's input: per clip, the mean of its descriptions' frozen embeddings,
+    renormalised to unit length (InterHuman has three descriptions per clip).
+
+    Args:
+        texts: (B,) clip texts (``evaluator_text.clip_text``); "" = no text.
+        cache: the frozen sentence embeddings.
+
+    Returns:
+        text (B, dim) float32 (zero rows without text) and text_mask (B,) bool.
+    """
+    rows = np.zeros((len(texts), cache.dim), np.float32)
+    for i, text in enumerate(texts):
+        if text.strip():
+            mean = cache.embed(split_descriptions(text)).mean(0)
+            rows[i] = mean / max(float(np.linalg.norm(mean)), 1e-12)
+    return torch.from_numpy(rows), torch.tensor([bool(t.strip()) for t in texts], dtype=torch.bool)
+
+
 @torch.no_grad()
-def build_conditions(batch: dict, aligner: torch.nn.Module, num_frames: int, oracle: bool = False) -> Conditions:
+def build_conditions(batch: dict, aligner: torch.nn.Module, num_frames: int, oracle: bool = False,
+                     text_cache: TextEmbeddingCache | None = None) -> Conditions:
     """Lift a collated storyboard batch with the frozen aligner (Supp. S2.4).
 
     Args:
         batch: a batch of ``collate_batch`` with storyboards (kf_*, tr_*, sil, camera ...),
-            including ``tr_interval`` (B, S, 2) active intervals in frames.
+            including ``tr_interval`` (B, S, 2) active intervals in frames, and ``text`` (B,).
         aligner: a trained, frozen ``models.align.StoryboardAligner``.
         num_frames: N of the clips.
         oracle: use the stored 3D targets instead of the lifted proxies (diagnostics).
+        text_cache: embed the clip texts for the text route (None: no text, the default).
     """
     lifted = aligner.encode_2d(batch)
     sil = batch["sil"]  # (B, O, K, s, s)
     feats = aligner.silhouettes(sil.reshape(-1, 1, *sil.shape[-2:]).float()).reshape(*sil.shape[:3], -1)
     kf_mask, obj_mask = batch["kf_mask"], batch["obj_mask"]
     emb_mask = torch.stack([kf_mask.any(1), batch["tr_mask"].any(1), obj_mask.any(1) & kf_mask.any(1)], 1)
+    b = kf_mask.shape[0]
+    if text_cache is not None:
+        text, text_mask = clip_text_embeddings(batch["text"], text_cache)
+    else:
+        text, text_mask = torch.zeros(b, TEXT_EMBED_DIM), torch.zeros(b, dtype=torch.bool)
     return Conditions(
         keyposes_3d=(batch["kf_3d"] if oracle else lifted["kf_3d"]).float(),
         keyframe_time=batch["kf_time"].float(),
@@ -96,5 +130,7 @@ def build_conditions(batch: dict, aligner: torch.nn.Module, num_frames: int, ora
         object_mask=obj_mask,
         embeddings=torch.stack([lifted["kf"], lifted["tr"], lifted["o"]], 1).float(),
         embedding_mask=emb_mask,
-        keep=torch.ones(kf_mask.shape[0], dtype=torch.bool, device=kf_mask.device),
+        keep=torch.ones(b, dtype=torch.bool, device=kf_mask.device),
+        text=text.to(kf_mask.device),
+        text_mask=text_mask.to(kf_mask.device),
     )

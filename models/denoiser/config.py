@@ -31,6 +31,10 @@ class DenoiserConfig:
         cond_dropout: share of training clips whose conditions are dropped (CFG, Supp. S4.4).
         self_condition: share of training steps whose distances D_q come from a no-grad first
             pass's clean estimate (the rest use D = 0, as the first sampling step does).
+        text_route: the optional text route (Supp. S2.4: "text when a clip has it"): the clip's
+            frozen sentence embedding (InterHuman annots, CORE4D action labels;
+            ``models/evaluator_text.py``) added to the time embedding through a zero-initialised
+            MLP. Off by default, as in the paper's storyboard-only setting.
         num_phases: S sub-fields of Eq. (S44) sharing the backbone (1 for the teacher).
         phase_adapter_dim: hidden width of each sub-field's output adapter.
     """
@@ -47,6 +51,7 @@ class DenoiserConfig:
     keyframe_sigma: float = 0.025
     cond_dropout: float = 0.1
     self_condition: float = 0.5
+    text_route: bool = False
     num_phases: int = 1
     phase_adapter_dim: int = 32
 

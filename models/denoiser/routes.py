@@ -11,7 +11,9 @@ resolution with zero-initialised layers, so an untrained route adds nothing:
   token (r_tr), plus the temporal bias b_tr[q] from φ_q alone (switch ``temporal_bias``);
 - object route: each object's silhouette features at the keyframes, time-gated like S13,
   plus its silhouette embedding s_o^2D at every step (association and scale);
-- clip route: the three storyboard embeddings s_y^2D, added to the time embedding.
+- clip route: the three storyboard embeddings s_y^2D, added to the time embedding;
+- text route (optional, ``text_route``): the clip's frozen sentence embedding, added to the time
+  embedding through its own zero-initialised MLP; nothing for clips without text.
 
 Notation (code -> paper): ``gate`` -> δ_σ, ``k/N`` -> the keyframe's frame ν(k) − 1 over
 N − 1 (the clock on which latent steps (q − 1)/(T_lat − 1) live; equal to k/N up to the
@@ -35,6 +37,7 @@ from sketch2colab.datasets.skeleton import NUM_JOINTS, PELVIS, TRAJECTORY_JOINTS
 from sketch2colab.models.denoiser.blocks import zero_module
 from sketch2colab.models.denoiser.conditions import Conditions
 from sketch2colab.models.denoiser.config import DenoiserConfig
+from sketch2colab.models.evaluator_text import TEXT_EMBED_DIM
 
 
 class PathPhase(NamedTuple):
@@ -168,6 +171,9 @@ class ConditioningRoutes(nn.Module):
         self.obj_global = nn.Linear(embed_dim, r)
         self.clip = nn.Sequential(nn.Linear(3 * embed_dim, clip_dim), nn.SiLU(),
                                   zero_module(nn.Linear(clip_dim, clip_dim, bias=False)))
+        self.text = (nn.Sequential(nn.Linear(TEXT_EMBED_DIM, clip_dim), nn.SiLU(),
+                                   zero_module(nn.Linear(clip_dim, clip_dim, bias=False)))
+                     if cfg.text_route else None)
 
     def _keyframes(self, cond: Conditions, gate: torch.Tensor) -> torch.Tensor:
         """Eq. (S13): (B, T, H, R)."""
@@ -227,7 +233,10 @@ class ConditioningRoutes(nn.Module):
         empty_h = humans_tr.new_zeros(b, t, self.max_humans, humans_tr.shape[-1])
         place_h = lambda x: torch.cat([x, empty_o], 2) * keep  # noqa: E731
         emb = (cond.embeddings * cond.embedding_mask[..., None].to(cond.embeddings.dtype)).flatten(1)
+        clip = self.clip(emb)
+        if self.text is not None:
+            clip = clip + self.text(cond.text) * cond.text_mask[:, None].to(clip.dtype)
         return RouteFeatures(kf=place_h(humans_kf), tr=place_h(humans_tr),
                              tr_bias=None if bias is None else place_h(bias),
                              o=torch.cat([empty_h, objects], 2) * keep,
-                             clip=self.clip(emb) * keep[:, 0, 0])
+                             clip=clip * keep[:, 0, 0])

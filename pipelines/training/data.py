@@ -24,6 +24,7 @@ from sketch2colab.datasets.anchors import NUM_ANCHORS
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.datasets.motion import MotionClip
 from sketch2colab.datasets.skeleton import TRAJECTORY_JOINTS
+from sketch2colab.models.evaluator_text import clip_text
 from sketch2colab.models.features import (FeatureStats, human_features, object_features,
                                           pack_entities)
 from sketch2colab.storyboard.types import Storyboard
@@ -227,7 +228,7 @@ class MotionWindowDataset(Dataset):
         clip, (hum, obj) = self.clips[ci], self._features[ci]
         sl = slice(start, start + self.window_frames)
         item = {
-            "clip_id": clip.clip_id, "start": start,
+            "clip_id": clip.clip_id, "start": start, "text": clip_text(clip),
             "human_features": (hum[:, sl] - self.stats.human_mean) / self.stats.human_std,
             "object_features": (obj[:, sl] - self.stats.object_mean) / self.stats.object_std,
             "positions": clip.positions[:, sl], "object_poses": clip.object_poses[:, sl],
@@ -293,7 +294,7 @@ def collate_batch(items: list[dict], max_humans: int, max_objects: int) -> dict:
     packed = [pack_entities(torch.from_numpy(np.ascontiguousarray(it["human_features"])),
                             torch.from_numpy(np.ascontiguousarray(it["object_features"])),
                             max_humans, max_objects) for it in items]
-    batch = {"clip_id": [it["clip_id"] for it in items],
+    batch = {"clip_id": [it["clip_id"] for it in items], "text": [it["text"] for it in items],
              "start": torch.tensor([it["start"] for it in items]),
              "features": torch.stack([f for f, _ in packed]).float(),
              "entity_mask": torch.stack([m for _, m in packed])}

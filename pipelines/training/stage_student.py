@@ -37,6 +37,7 @@ from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.models.ctmc_api import FrozenCTMC, load_ctmc
 from sketch2colab.models.denoiser import DenoiserConfig, build_conditions
+from sketch2colab.models.evaluator_text import TextEmbeddingCache
 from sketch2colab.models.flow import TimeMap, clean_estimate, distill_target, interpolate, rf_loss
 from sketch2colab.models.phases import PhaseLabelConfig
 from sketch2colab.models.potential import PotentialConfig
@@ -178,6 +179,9 @@ class StudentStage:
                               f"align runs ({teacher.frozen.describe()}); use the same ones")
         self.frozen.check_data(data)
         self.teacher, self.teacher_fingerprint = teacher.model, teacher.fingerprint
+        # one set of conditions feeds both: texts are embedded when either has the text route
+        uses_text = config.model.text_route or teacher.model_config.text_route
+        self.text_cache = TextEmbeddingCache() if uses_text else None
         self.time_map = TimeMap(self.teacher.schedule)
         self.ctmc_info = self._check_ctmc()
         self.surrogate = self._load_surrogate()
@@ -243,7 +247,7 @@ class StudentStage:
         if self.surrogate is not None:
             self.surrogate.to(device)
         z0 = self.frozen.decoder.encode(batch["features"], batch["entity_mask"])
-        return z0, build_conditions(batch, self.frozen.aligner, self.data.clip_frames)
+        return z0, build_conditions(batch, self.frozen.aligner, self.data.clip_frames, text_cache=self.text_cache)
 
     def train_step(self, model: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
         student = _unwrap(model)

@@ -25,6 +25,7 @@ from torch.utils.data import DataLoader
 
 from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.models.denoiser import DenoiserConfig, build_conditions
+from sketch2colab.models.evaluator_text import TextEmbeddingCache
 from sketch2colab.models.diffusion import VPConfig
 from sketch2colab.models.teacher import DiffusionTeacher, masked_mse
 from sketch2colab.pipelines.config import config_to_dict
@@ -64,6 +65,7 @@ class TeacherStage:
         self.data, self.config, self.train = data, config, config.train
         self.frozen = FrozenInputs.load(config.vqvae_checkpoint, config.align_checkpoint, "teacher")
         self.frozen.check_data(data)
+        self.text_cache = TextEmbeddingCache() if config.model.text_route else None
 
     def build_model(self) -> nn.Module:
         return build_teacher(self.config, self.frozen)
@@ -74,7 +76,8 @@ class TeacherStage:
     def _inputs(self, batch: dict, device: torch.device):
         self.frozen.to(device)
         z0 = self.frozen.decoder.encode(batch["features"], batch["entity_mask"])
-        cond = build_conditions(batch, self.frozen.aligner, self.data.clip_frames, self.config.oracle_conditions)
+        cond = build_conditions(batch, self.frozen.aligner, self.data.clip_frames, self.config.oracle_conditions,
+                                self.text_cache)
         return z0, cond
 
     def train_step(self, model: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:

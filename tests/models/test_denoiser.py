@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -12,6 +14,8 @@ from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.models.denoiser import (DenoiserConfig, classifier_free_guidance, entity_distances, keyframe_gate,
                                           menger_curvature, path_phase)
 from sketch2colab.models.denoiser.blocks import EntityAttention
+from sketch2colab.models.denoiser.conditions import clip_text_embeddings
+from sketch2colab.models.evaluator_text import TextEmbeddingCache
 
 from generation_factories import B, D_LAT, H, O, T, make_conditions, make_net, randomize
 
@@ -146,8 +150,45 @@ def test_dropped_conditions_equal_the_unconditional_pass_and_conditions_matter(r
     assert not torch.allclose(full, other, atol=1e-3)
 
 
+def test_the_text_route_is_a_fresh_no_op_then_acts_only_on_clips_with_text():
+    z, mask, t = torch.randn(B, T, 3, D_LAT), torch.ones(B, 3, dtype=torch.bool), torch.rand(B)
+    cond = make_conditions()
+    other_text = replace(cond, text=torch.roll(cond.text, 1, dims=0))
+    fresh = make_net(text_route=True)
+    with torch.no_grad():
+        assert torch.equal(fresh(z, t, cond, mask), fresh(z, t, other_text, mask))  # zero-initialised output
+    net = randomize(make_net(text_route=True)).eval()
+    no_text = replace(cond, text_mask=torch.tensor([False, True]))
+    with torch.no_grad():
+        full, changed = net(z, t, cond, mask), net(z, t, other_text, mask)
+        a, b = net(z, t, no_text, mask), net(z, t, replace(no_text, text=other_text.text), mask)
+        dropped = net(z, t, replace(other_text, keep=torch.zeros(B, dtype=torch.bool)), mask)
+    assert not torch.allclose(full, changed, atol=1e-4)  # the text is used ...
+    assert torch.equal(a[0], b[0]) and not torch.allclose(a[1], b[1], atol=1e-4)  # ... only where a clip has one
+    assert torch.allclose(dropped, net(z, t, None, mask), atol=1e-6)  # and dropped with the other conditions (CFG)
+    plain = sum(p.numel() for p in make_net().parameters())
+    assert sum(p.numel() for p in make_net(text_route=True).parameters()) > plain  # off: no text weights
+
+
+def test_clip_text_embeddings_average_the_descriptions_and_mark_clips_without_text():
+    class Fixed:  # a SentenceEncoder stand-in: fixed unit rows per description
+        name, version, dim = "fixed", "0", 4
+        rows = {"a man lifts a box": [1.0, 0.0, 0.0, 0.0], "he lifts it": [0.0, 1.0, 0.0, 0.0],
+                "move1 carry together": [0.0, 0.0, 0.0, 1.0]}
+
+        def encode(self, texts):
+            return np.array([self.rows[t] for t in texts], np.float32)
+
+    text, present = clip_text_embeddings(["a man lifts a box\nhe lifts it", "", "move1_carry_together"],
+                                         TextEmbeddingCache(Fixed(), dim=4))
+    r = 1 / math.sqrt(2)
+    assert torch.allclose(text, torch.tensor([[r, r, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]))
+    assert present.tolist() == [True, False, True]
+
+
 @pytest.mark.parametrize("overrides", [dict(routes="parallel_controlnets"), dict(routes="trajectory_only"),
-                                       dict(temporal_bias=False, distance_bias=False), dict(num_phases=3)])
+                                       dict(temporal_bias=False, distance_bias=False), dict(num_phases=3),
+                                       dict(text_route=True)])
 def test_every_switch_builds_and_trains_its_routes(overrides):
     net = make_net(**overrides)
     z, mask, t = torch.randn(B, T, 3, D_LAT), torch.ones(B, 3, dtype=torch.bool), torch.rand(B)

@@ -268,6 +268,6 @@ def test_a_batch_with_every_slot_present_quantises_as_the_masked_library_call():
         torch.manual_seed(step)
         z, indices, commit = twin.quantizer(x.reshape(b, t * v, d), mask=torch.ones(b, t * v, dtype=torch.bool))
         assert torch.equal(out["z"].reshape(b, t * v, d), z) and torch.equal(out["indices"].reshape(b, t * v, -1), indices)
-        assert float(out["commit_loss"]) == pytest.approx(float(commit.sum()))
+        assert float(out["commit_loss"].detach()) == pytest.approx(float(commit.sum().detach()))
     mine, theirs = model.state_dict(), twin.state_dict()
     assert all(torch.equal(mine[k], theirs[k]) for k in mine)

@@ -14,6 +14,7 @@ from factories import train_cli as _train
 from sketch2colab.datasets.generated_shards import load_generation_records
 from sketch2colab.datasets.motion_shards import load_motion_folder
 from sketch2colab.datasets.shard_folder import list_shards
+from sketch2colab.models.metrics import cross_subset
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training import harness
 
@@ -87,6 +88,43 @@ def test_sample_resumes_and_is_seeded(teacher_run, capsys):
     pos_a = next(load_motion_folder(a)).positions
     assert not np.allclose(pos_a, next(load_motion_folder(c)).positions)  # another seed, another motion
     assert _sample(teacher_run, a, "--guidance-weight", "1.0") == 2  # other settings into the same folder
+
+
+def test_cross_protocol_samples_from_the_subset_trajectories_and_evaluates_under_it(teacher_run, capsys):
+    gen, report = teacher_run["root"] / "gen-cross", teacher_run["root"] / "report-cross"
+    assert _sample(teacher_run, gen, "--protocol", "cross", "--protocol-seed", "5") == 0
+    info = json.loads((gen / "meta" / "info.json").read_text())["config"]["sample"]
+    assert (info["protocol"], info["protocol_seed"]) == ("cross", 5)
+    base = ["evaluate", "--generated", str(gen), "--reference", str(teacher_run["motion"]), "--storyboard",
+            str(teacher_run["storyboard"]), "--out", str(report), "--split", "val"]
+    capsys.readouterr()
+    assert main(base + ["--protocol", "average"]) == 2  # another protocol than it was sampled under
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "--protocol cross" in err and "\n" not in err
+    assert main(base) == 0  # default: the protocol it was sampled under
+    metrics = json.loads((report / "metrics.json").read_text())
+    assert (metrics["protocol"], metrics["protocol_seed"]) == ("cross", 5)
+    for row in metrics["per_clip"]["generated"]:
+        subset = tuple(int(j) for j in row["cross_joints"].split())
+        assert subset == cross_subset(row["reference_clip_id"], 5) and np.isfinite(row["traj_3d"])
+    assert "Cross protocol" in (report / "report.md").read_text()
+
+
+def test_a_teacher_with_the_text_route_trains_on_the_clip_labels_and_samples(teacher_run):
+    run = teacher_run["root"] / "teacher-text"
+    data = [f"data.motion_dir={teacher_run['motion']}", f"data.storyboard_dir={teacher_run['storyboard']}"]
+    assert _train("teacher", data + SMALL_TEACHER + [f"teacher.train.out_dir={run}", "teacher.train.steps=2",
+                                                      "teacher.model.text_route=true",
+                                                      f"teacher.vqvae_checkpoint={teacher_run['vqvae']}",
+                                                      f"teacher.align_checkpoint={teacher_run['align']}"]) == 0
+    state = load_file(str(harness.latest_checkpoint(run) / "model.safetensors"))
+    assert any(key.startswith("net.routes.text.") for key in state)
+    clip = next(load_motion_folder(teacher_run["motion"], "val"))
+    assert clip.action  # CORE4D-format clips carry their action label: the route's text
+    out = teacher_run["root"] / "gen-text"
+    assert main(["sample", "--checkpoint", str(run), "--storyboard", str(teacher_run["storyboard"]), "--out", str(out),
+                 "--split", "val", "--sampler", "ddim", "--steps", "2", "--clip", clip.clip_id]) == 0
+    assert np.isfinite(next(load_motion_folder(out)).positions).all()
 
 
 def test_render_plays_a_generated_clip_next_to_its_reference(teacher_run):
