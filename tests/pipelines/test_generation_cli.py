@@ -90,6 +90,19 @@ def test_sample_resumes_and_is_seeded(teacher_run, capsys):
     assert _sample(teacher_run, a, "--guidance-weight", "1.0") == 2  # other settings into the same folder
 
 
+def test_a_folder_sampled_before_the_protocol_settings_resumes_as_average(teacher_run, capsys):
+    out = teacher_run["root"] / "gen-old-info"
+    assert _sample(teacher_run, out) == 0
+    info_path = out / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    for key in ("protocol", "protocol_seed"):
+        del info["config"]["sample"][key]  # as the code before them wrote it
+    info_path.write_text(json.dumps(info))
+    capsys.readouterr()
+    assert _sample(teacher_run, out) == 0 and "0 shards written" in capsys.readouterr().out
+    assert _sample(teacher_run, out, "--protocol", "cross") == 2  # another protocol: another folder
+
+
 def test_cross_protocol_samples_from_the_subset_trajectories_and_evaluates_under_it(teacher_run, capsys):
     gen, report = teacher_run["root"] / "gen-cross", teacher_run["root"] / "report-cross"
     assert _sample(teacher_run, gen, "--protocol", "cross", "--protocol-seed", "5") == 0
