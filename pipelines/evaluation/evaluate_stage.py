@@ -301,7 +301,9 @@ def run(generated_dir: str | Path, reference_dir: str | Path, storyboard_dir: st
                                                  "aggregate": {names[k]: v for k, v in aggregate.items()},
                                                  "per_clip": {names[k]: v for k, v in per_clip.items()}})
     rows = {names[k]: v for k, v in aggregate.items()}
-    how = (" (Cross protocol: each clip conditioned on the trajectories of one joint subset, seed "
-           f"{protocol_seed}; trajectory errors over all joints at the constrained frames)" if sampled == "cross" else "")
+    how = ""
+    if sampled == "cross":
+        how = (f" (Cross protocol: each clip conditioned on the trajectories of one joint subset, seed "
+               f"{protocol_seed}; trajectory errors over all joints at the constrained frames)")
     write_report(out_dir, rows, title=f"Evaluation on the {split} split{how}", notes=protocol_notes(rows))
     return aggregate

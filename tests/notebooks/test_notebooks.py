@@ -93,7 +93,8 @@ def _generated_copies(folder: Path, motion: Path, split: str, shift: float) -> l
     write_info(folder, FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="sample", code_version="0"))
     clips, records = [], []
     for c in load_motion_folder(motion, split):
-        clips.append(c.replace(clip_id=generated_clip_id(c.clip_id, 0), positions=c.positions + np.float32([shift, 0.0, 0.0])))
+        moved = c.positions + np.float32([shift, 0.0, 0.0])
+        clips.append(c.replace(clip_id=generated_clip_id(c.clip_id, 0), positions=moved))
         records.append(GenerationRecord(clips[-1].clip_id, c.clip_id, 0, 7, "heun", 30, 1.6, 0.25, np.zeros((0, 0))))
     write_generated_shard(shard_path(folder, split, 0), clips, records)
     return clips
