@@ -8,12 +8,14 @@ alternating rounds, with the median. A variant is ``NAME:KEY=VALUE[,KEY=VALUE]``
 overrides (``NAME:`` alone = the config as it is). The same data folder and seed serve every
 variant.
 
-Runs on older checkouts too (it uses only ``s2c synth`` / ``s2c ingest``, ``load_experiment``,
+Runs on older checkouts too (it uses only ``vqvae_recon.build_data``, ``load_experiment``,
 ``VQVAEStage`` and ``fit``), so the same command measures the code before and after a change:
-run it from each checkout with the same ``--motion`` folder.
+run it from each checkout with the same ``--motion`` folder. ``--breakdown STEPS`` also prints
+where a step's CPU time goes (augmentation, encoder, quantiser, decoder, losses, backward, AdamW).
 
 Usage: ``python benchmarks/vqvae_step_speed.py [--motion DIR | --out DIR] [--seconds 60]
-[--rounds 3] [--threads 1] [--variant 'default:' --variant 'rot:vqvae.model.rotation_trick=true']``
+[--rounds 3] [--threads 1] [--breakdown 20] [--variant 'default:' --variant
+'ste:vqvae.model.rotation_trick=false']``
 """
 
 from __future__ import annotations
@@ -32,11 +34,15 @@ import json  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import tempfile  # noqa: E402
+import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
 
-from sketch2colab.pipelines.cli import main as s2c  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from vqvae_recon import build_data  # noqa: E402
+
+from sketch2colab.models.vqvae import reconstruction_losses  # noqa: E402
 from sketch2colab.pipelines.training.experiment import load_experiment  # noqa: E402
 from sketch2colab.pipelines.training.harness import fit  # noqa: E402
 from sketch2colab.pipelines.training.stage_vqvae import VQVAEStage  # noqa: E402
@@ -44,17 +50,40 @@ from sketch2colab.pipelines.training.stage_vqvae import VQVAEStage  # noqa: E402
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "tiny.toml"
 
 
-def build_motion(out: Path, sequences: int, seed: int) -> Path:
-    """The built-in CORE4D-format data as ``benchmarks/vqvae_recon.py`` builds it (120-frame clips)."""
-    raw, motion = out / f"raw-{sequences}-{seed}", out / f"motion-{sequences}-{seed}-120"
-    if not (motion / "meta" / "info.json").exists():
-        if not (raw / "core4d").is_dir() and s2c(["synth", "--out", str(raw), "--clips", str(sequences),
-                                                 "--seed", str(seed), "--format", "core4d"]):
-            raise SystemExit("s2c synth failed")
-        if s2c(["ingest", "--source", "core4d", "--root", str(raw / "core4d"), "--out", str(motion),
-                "--clip-frames", "120", "--stride", "60", "--seed", str(seed)]):
-            raise SystemExit("s2c ingest failed")
-    return motion
+def step_breakdown(motion: Path, steps: int, overrides: list[str]) -> dict[str, float]:
+    """CPU ms per training step of each part (augment, encode, quantise, decode, losses, backward,
+    AdamW), mean over ``steps`` steps after 5 warm-up steps; the stage's own train-step pieces with
+    a plain AdamW (no harness: its gradient clipping and EMA are not in the figures)."""
+    config = load_experiment(CONFIG, [f"data.motion_dir={motion}", *overrides])
+    stage = VQVAEStage(config.data, config.vqvae)
+    torch.manual_seed(0)
+    model = stage.build_model().train()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3, fused=True)
+    batches = iter(stage.build_loader("train"))
+    totals: dict[str, float] = {}
+    for i in range(5 + steps):
+        batch = next(batches)
+        marks = [("start", time.process_time())]
+        mask = batch["entity_mask"]
+        feats = stage.augment(batch["features"], mask)
+        marks.append(("augment", time.process_time()))
+        latent = model.encode_continuous(feats, mask)
+        marks.append(("encode", time.process_time()))
+        out = model.quantize(latent, mask)
+        marks.append(("quantise", time.process_time()))
+        recon = model.decode(out["z"], mask)
+        marks.append(("decode", time.process_time()))
+        losses = reconstruction_losses(recon.float(), feats, mask, stage.config.model, *stage.normalisation(feats.device))
+        marks.append(("losses", time.process_time()))
+        optimizer.zero_grad()
+        (losses["recon"] + out["commit_loss"]).backward()
+        marks.append(("backward", time.process_time()))
+        optimizer.step()
+        marks.append(("AdamW", time.process_time()))
+        if i >= 5:
+            for (_, t0), (name, t1) in zip(marks, marks[1:]):
+                totals[name] = totals.get(name, 0.0) + 1000.0 * (t1 - t0) / steps
+    return totals
 
 
 def steps_per_cpu_s(motion: Path, work: Path, seconds: float, overrides: list[str]) -> float:
@@ -83,11 +112,13 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--variant", action="append", default=[], help="NAME:KEY=VALUE[,KEY=VALUE] (repeatable)")
+    p.add_argument("--breakdown", type=int, default=0, metavar="STEPS",
+                   help="also print CPU ms per part of a step, mean over STEPS steps, per variant")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     work = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vqvae_speed_"))
     work.mkdir(parents=True, exist_ok=True)
-    motion = Path(args.motion) if args.motion else build_motion(work, args.sequences, args.seed)
+    motion = Path(args.motion) if args.motion else build_data(work, args.sequences, args.seed, 120)
     variants = [_variant(v) for v in args.variant] or [("default", [])]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=CONFIG.parent).stdout.strip() or "?"
@@ -102,6 +133,12 @@ def main() -> None:
     for name, sets in variants:
         print(f"{name:<20} {statistics.median(rates[name]):>22.2f}  "
               + " ".join(f"{x:.2f}" for x in rates[name]) + (f"   ({', '.join(sets)})" if sets else ""))
+    for name, sets in variants if args.breakdown else ():
+        parts = step_breakdown(motion, args.breakdown, sets)
+        total = sum(parts.values())
+        print(f"\n{name}: CPU ms per step by part (mean of {args.breakdown} steps, no harness), total {total:.0f}")
+        for part, ms in parts.items():
+            print(f"  {part:<9} {ms:7.1f} ms  {100 * ms / total:5.1f} %")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 

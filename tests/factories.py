@@ -549,3 +549,37 @@ def train_cli(stage: str, sets: list[str], *extra: str) -> int:
     for item in sets:
         argv += ["--set", item]
     return main(argv)
+
+
+def make_generated_folder(folder, clips, shift=(0.0, 0.0, 0.0), frames=None, joint=None, protocol=None,
+                          split: str = "val", sampler: str = "ddpm", steps: int = 1000, seed: int = 1,
+                          seconds: float = 0.1):
+    """A generated-motion folder (as ``s2c sample`` writes one) holding copies of ``clips`` in
+    ``split``, sample 0 each, translated by ``shift`` metres (only ``joint`` of the humans if
+    given, the objects not then), cut to ``frames``; ``protocol`` (name, seed): the sampling
+    record ``s2c sample --protocol`` writes; the rows' records take sampler, steps, seed, seconds."""
+    from sketch2colab.datasets.generated_shards import (KIND, GenerationRecord, generated_clip_id,
+                                                        write_generated_shard)
+    from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, FolderInfo, shard_path, write_info
+
+    config = {"sample": {"protocol": protocol[0], "protocol_seed": protocol[1]}} if protocol else {}
+    write_info(folder, FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="sample", code_version="0",
+                                  config=config))
+    out, records = [], []
+    for c in clips:
+        d = np.asarray(shift, np.float32)
+        poses, positions = c.object_poses.copy(), c.positions.copy()
+        if joint is None:
+            poses[..., :3] += d
+            positions += d
+        else:
+            positions[:, :, joint] += d
+        gen = c.replace(clip_id=generated_clip_id(c.clip_id, 0), positions=positions, object_poses=poses,
+                        object_anchors=c.object_anchors + (d if joint is None else 0.0))
+        if frames is not None:
+            gen = gen.window(0, frames, gen.clip_id)
+        out.append(gen)
+        records.append(GenerationRecord(gen.clip_id, c.clip_id, 0, seed, sampler, steps, 1.6, seconds,
+                                        np.zeros((0, 0))))
+    write_generated_shard(shard_path(folder, split, 0), out, records)
+    return folder

@@ -8,14 +8,11 @@ from collections import Counter
 from pathlib import Path
 
 import nbformat
-import numpy as np
 import pytest
-from factories import make_sb_motion_folder
+from factories import make_generated_folder, make_sb_motion_folder
 from nbclient import NotebookClient
 
-from sketch2colab.datasets.generated_shards import KIND, GenerationRecord, generated_clip_id, write_generated_shard
 from sketch2colab.datasets.motion_shards import load_motion_folder
-from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, FolderInfo, shard_path, write_info
 from sketch2colab.pipelines import storyboard_stage
 from sketch2colab.storyboard import StoryboardConfig, load_storyboard_folder
 
@@ -88,21 +85,12 @@ def test_inspect_storyboards_builds_its_own_tiny_folder_and_removes_it(tmp_path,
     assert not list(temp.glob("s2c-notebook-*"))
 
 
-def _generated_copies(folder: Path, motion: Path, split: str, shift: float) -> list:
-    """A generated folder of the split's clips moved ``shift`` metres along x (sample 0 each)."""
-    write_info(folder, FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="sample", code_version="0"))
-    clips, records = [], []
-    for c in load_motion_folder(motion, split):
-        moved = c.positions + np.float32([shift, 0.0, 0.0])
-        clips.append(c.replace(clip_id=generated_clip_id(c.clip_id, 0), positions=moved))
-        records.append(GenerationRecord(clips[-1].clip_id, c.clip_id, 0, 7, "heun", 30, 1.6, 0.25, np.zeros((0, 0))))
-    write_generated_shard(shard_path(folder, split, 0), clips, records)
-    return clips
-
-
 def test_play_generated_motion_shows_a_clip_its_records_and_its_error(storyboard_folder, tmp_path, monkeypatch):
     motion = storyboard_folder.parent / "motion"
-    clips = _generated_copies(tmp_path / "gen", motion, "val", shift=0.25)
+    clips = list(load_motion_folder(motion, "val"))
+    make_generated_folder(tmp_path / "gen", clips, shift=(0.25, 0.0, 0.0), sampler="heun", steps=30, seed=7,
+                          seconds=0.25)
+    clips = list(load_motion_folder(tmp_path / "gen", "val"))
     for name, value in (("GENERATED_DIR", tmp_path / "gen"), ("REFERENCE_DIR", motion),
                         ("STORYBOARD_DIR", storyboard_folder), ("SPLIT", "val"), ("DEMO_DIR", tmp_path / "none")):
         monkeypatch.setenv(f"S2C_{name}", str(value))

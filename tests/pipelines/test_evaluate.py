@@ -8,10 +8,10 @@ import numpy as np
 import torch
 import pytest
 
-from sketch2colab.datasets.generated_shards import (KIND, GenerationRecord, generated_clip_id, load_generation_records,
-                                                    write_generated_shard)
+from factories import make_generated_folder
+from sketch2colab.datasets.generated_shards import GenerationRecord, load_generation_records, write_generated_shard
 from sketch2colab.datasets.motion_shards import load_motion_folder
-from sketch2colab.datasets.shard_folder import FORMAT_VERSIONS, FolderInfo, shard_path, write_info
+from sketch2colab.datasets.shard_folder import shard_path
 from sketch2colab.datasets.skeleton import JOINT_INDEX, TRAJECTORY_JOINTS
 from sketch2colab.models.metrics import cross_subset
 from sketch2colab.pipelines.cli import main
@@ -22,32 +22,6 @@ from sketch2colab.pipelines.training.ctmc_data import object_boxes
 NECK = JOINT_INDEX["neck"]
 
 
-def _generated(folder, clips, shift=(0.0, 0.0, 0.0), frames=None, joint=None, protocol=None):
-    """A generated folder holding copies of ``clips`` (split val), translated by ``shift`` metres
-    (only ``joint`` of the humans if given, the objects not then); ``protocol`` (name, seed): the
-    sampling record ``s2c sample --protocol`` writes."""
-    config = {"sample": {"protocol": protocol[0], "protocol_seed": protocol[1]}} if protocol else {}
-    write_info(folder, FolderInfo(kind=KIND, format_version=FORMAT_VERSIONS[KIND], stage="sample", code_version="0",
-                                  config=config))
-    out, records = [], []
-    for c in clips:
-        d = np.asarray(shift, np.float32)
-        poses, positions = c.object_poses.copy(), c.positions.copy()
-        if joint is None:
-            poses[..., :3] += d
-            positions += d
-        else:
-            positions[:, :, joint] += d
-        gen = c.replace(clip_id=generated_clip_id(c.clip_id, 0), positions=positions, object_poses=poses,
-                        object_anchors=c.object_anchors + (d if joint is None else 0.0))
-        if frames is not None:
-            gen = gen.window(0, frames, gen.clip_id)
-        out.append(gen)
-        records.append(GenerationRecord(gen.clip_id, c.clip_id, 0, 1, "ddpm", 1000, 1.6, 0.1, np.zeros((0, 0))))
-    write_generated_shard(shard_path(folder, "val", 0), out, records)
-    return folder
-
-
 def _evaluate(chain, generated, out, *extra):
     return main(["evaluate", "--generated", str(generated), "--reference", str(chain["motion"]), "--storyboard",
                  str(chain["storyboard"]), "--out", str(out), "--split", "val", *extra])
@@ -55,7 +29,7 @@ def _evaluate(chain, generated, out, *extra):
 
 def test_a_perfect_copy_scores_zero_control_error_and_fmd(training_chain, tmp_path):
     clips = list(load_motion_folder(training_chain["motion"], "val"))
-    assert _evaluate(training_chain, _generated(tmp_path / "copy", clips), tmp_path / "report") == 0
+    assert _evaluate(training_chain, make_generated_folder(tmp_path / "copy", clips), tmp_path / "report") == 0
     result = json.loads((tmp_path / "report" / "metrics.json").read_text())["aggregate"]["generated"]
     for key in ("key_3d", "traj_2d", "traj_3d", "obj_pos_3d", "anchor_err"):
         assert result[key] == pytest.approx(0.0, abs=1e-6), key
@@ -70,7 +44,7 @@ def test_a_perfect_copy_scores_zero_control_error_and_fmd(training_chain, tmp_pa
 
 def test_a_shifted_copy_reports_the_known_offset(training_chain, tmp_path):
     clips = list(load_motion_folder(training_chain["motion"], "val"))
-    gen = _generated(tmp_path / "shifted", clips, shift=(0.3, 0.0, 0.4))  # 0.5 m sideways
+    gen = make_generated_folder(tmp_path / "shifted", clips, shift=(0.3, 0.0, 0.4))  # 0.5 m sideways
     assert _evaluate(training_chain, gen, tmp_path / "report") == 0
     result = json.loads((tmp_path / "report" / "metrics.json").read_text())["aggregate"]["generated"]
     assert result["traj_3d"] == pytest.approx(0.5, rel=1e-4)
@@ -86,7 +60,7 @@ def test_cross_protocol_measures_every_joint_at_the_constrained_frames(training_
     assert NECK not in TRAJECTORY_JOINTS
     results = {}
     for protocol in ("average", "cross"):
-        gen = _generated(tmp_path / protocol, clips, shift=(0.5, 0.0, 0.0), joint=NECK, protocol=(protocol, 2))
+        gen = make_generated_folder(tmp_path / protocol, clips, shift=(0.5, 0.0, 0.0), joint=NECK, protocol=(protocol, 2))
         assert _evaluate(training_chain, gen, tmp_path / f"report-{protocol}") == 0
         results[protocol] = json.loads((tmp_path / f"report-{protocol}" / "metrics.json").read_text())
     assert results["average"]["aggregate"]["generated"]["traj_3d"] == pytest.approx(0.0, abs=1e-6)
@@ -100,9 +74,9 @@ def test_cross_protocol_measures_every_joint_at_the_constrained_frames(training_
 def test_bad_inputs_give_one_line_errors(training_chain, tmp_path, capsys):
     clips = list(load_motion_folder(training_chain["motion"], "val"))
     orphan = clips[0].replace(clip_id="nowhere:0:0")
-    cases = [(_generated(tmp_path / "orphan", [orphan]), "nowhere:0:0"),
-             (_generated(tmp_path / "short", clips[:1], frames=clips[0].num_frames // 2), "frames"),
-             (_generated(tmp_path / "cross", clips[:1], protocol=("cross", 0)), "--protocol cross")]
+    cases = [(make_generated_folder(tmp_path / "orphan", [orphan]), "nowhere:0:0"),
+             (make_generated_folder(tmp_path / "short", clips[:1], frames=clips[0].num_frames // 2), "frames"),
+             (make_generated_folder(tmp_path / "cross", clips[:1], protocol=("cross", 0)), "--protocol cross")]
     for folder, message in cases:
         capsys.readouterr()
         assert _evaluate(training_chain, folder, tmp_path / "r", "--protocol", "average") == 2
@@ -137,7 +111,7 @@ def evaluator_run(training_chain, tmp_path_factory):
 
 def test_evaluator_fills_the_distribution_columns(training_chain, evaluator_run, tmp_path):
     clips = list(load_motion_folder(training_chain["motion"], "val"))
-    gen = _generated(tmp_path / "copy", clips)
+    gen = make_generated_folder(tmp_path / "copy", clips)
     argv = ["evaluate", "--generated", str(gen), "--reference", str(training_chain["motion"]), "--storyboard",
             str(training_chain["storyboard"]), "--out", str(tmp_path / "report"), "--split", "val",
             "--evaluator", str(evaluator_run)]
@@ -155,7 +129,7 @@ def test_evaluator_fills_the_distribution_columns(training_chain, evaluator_run,
 def test_an_evaluator_of_another_folder_is_refused(training_chain, interhuman_chain, evaluator_run, tmp_path,
                                                    capsys):
     clips = list(load_motion_folder(interhuman_chain["motion"], "test"))
-    gen = _generated(tmp_path / "people", clips)
+    gen = make_generated_folder(tmp_path / "people", clips)
     base = ["evaluate", "--generated", str(gen), "--reference", str(interhuman_chain["motion"]), "--storyboard",
             str(interhuman_chain["storyboard"]), "--out", str(tmp_path / "r"), "--split", "val"]
     for run, message in ((evaluator_run, "was trained on"), (tmp_path / "nowhere", "not an evaluator")):
@@ -167,7 +141,7 @@ def test_an_evaluator_of_another_folder_is_refused(training_chain, interhuman_ch
 
 def test_recorded_phase_occupancies_give_ece_and_brier(training_chain, tmp_path):
     clips = list(load_motion_folder(training_chain["motion"], "val"))
-    gen = _generated(tmp_path / "occ", clips)
+    gen = make_generated_folder(tmp_path / "occ", clips)
     table = [c for c in load_motion_folder(gen, "val")]
     records = [r for r in load_generation_records(gen, "val")]
     t_lat = clips[0].num_frames // 4
