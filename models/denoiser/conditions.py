@@ -68,12 +68,24 @@ class Conditions:
 
     @staticmethod
     def concat(*parts: "Conditions") -> "Conditions":
-        """Stack conditions of several batches along the batch axis (same K, S, O padding)."""
-        return Conditions(**{f.name: torch.cat([getattr(p, f.name) for p in parts]) for f in fields(Conditions)})
+        """Stack conditions of several batches along the batch axis. Parts padded to different
+        K (keyframes), S or O are zero-padded to the largest, as ``collate_batch`` pads a batch:
+        the padding is masked out (keyframe / path / object masks False)."""
+        return Conditions(**{f.name: _cat_padded([getattr(p, f.name) for p in parts]) for f in fields(Conditions)})
 
     def select(self, index: torch.Tensor) -> "Conditions":
         """Rows ``index`` of every tensor (e.g. a permutation: shuffled storyboards)."""
         return replace(self, **{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+
+def _cat_padded(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
+    """``torch.cat`` along dim 0 after zero-padding every other axis to the largest size."""
+    size = [max(t.shape[d] for t in tensors) for d in range(1, tensors[0].dim())]
+    padded = []
+    for t in tensors:
+        pad = [p for d in reversed(range(1, t.dim())) for p in (0, size[d - 1] - t.shape[d])]
+        padded.append(torch.nn.functional.pad(t, pad) if any(pad) else t)
+    return torch.cat(padded)
 
 
 def clip_text_embeddings(texts: Sequence[str], cache: TextEmbeddingCache) -> tuple[torch.Tensor, torch.Tensor]:

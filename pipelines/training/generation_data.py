@@ -3,13 +3,15 @@ alignment encoders it reads, and its loader of whole storyboard clips.
 
 :class:`FrozenInputs` loads both runs named in a stage's config (``vqvae_checkpoint``,
 ``align_checkpoint``), checks that the aligner was trained against this VQ-VAE, and records
-both paths and fingerprints in the stage's checkpoints.
+both paths and fingerprints in the stage's checkpoints. :class:`FrozenInputCache` keeps what
+those frozen networks make of each clip (z_0 and the lifted conditions), computed once per clip.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import torch
 from torch.utils.data import DataLoader
@@ -17,6 +19,7 @@ from torch.utils.data import DataLoader
 from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.models.align import StoryboardAligner
 from sketch2colab.models.decoder_api import FrozenAligner, FrozenDecoder, fingerprint
+from sketch2colab.models.denoiser import Conditions
 from sketch2colab.pipelines.training.data import DataConfig, MotionWindowDataset, collate_batch, read_split
 from sketch2colab.pipelines.training.harness import TrainConfig, make_loader
 
@@ -81,3 +84,41 @@ def storyboard_loader(data: DataConfig, frozen: FrozenInputs, train: TrainConfig
     ds = MotionWindowDataset(clips, frozen.decoder.stats, data, c.max_humans, c.max_objects, storyboards=boards)
     return make_loader(ds, train, lambda items: collate_batch(items, c.max_humans, c.max_objects),
                        shuffle=split == "train", rank=rank, world=world)
+
+
+Inputs = Callable[[dict, torch.device], tuple[torch.Tensor, Conditions]]
+
+
+class FrozenInputCache:
+    """A generation stage's (z_0, conditions) of each clip, computed once and then looked up.
+
+    ``compute(batch, device)`` is the stage's own path — z_0 = E(x) by the frozen VQ-VAE encoder,
+    the storyboard lifted by the frozen aligner (Supp. S2.4). Its result depends on nothing but
+    the clip: the encoder and aligner are frozen (``FrozenDecoder`` / eval mode, no gradient),
+    a generation stage reads whole clips (no window choice, no augmentation) and each clip has
+    one storyboard. So every epoch after the first would recompute the same values; on the tiny
+    config that recomputation was about a third of a teacher step's CPU time
+    (``benchmarks/teacher_step_speed.py``). Keyed by clip id (unique within a motion folder);
+    a batch with any clip not yet seen is computed whole and its new rows stored. Rows of
+    different batches are re-padded to the batch's largest keyframe count by
+    :meth:`Conditions.concat` (padding masked, as ``collate_batch`` pads). About 35 kB per clip
+    on the tiny config, kept on the device the stage trains on.
+    """
+
+    def __init__(self, compute: Inputs) -> None:
+        self.compute = compute
+        self._rows: dict[str, tuple[torch.Tensor, Conditions]] = {}
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __call__(self, batch: dict, device: torch.device) -> tuple[torch.Tensor, Conditions]:
+        ids = list(batch["clip_id"])
+        if any(clip not in self._rows for clip in ids):
+            z0, cond = self.compute(batch, device)
+            for i, clip in enumerate(ids):
+                if clip not in self._rows:
+                    self._rows[clip] = (z0[i:i + 1].detach(), cond.select(torch.tensor([i], device=z0.device)))
+        rows = [self._rows[clip] for clip in ids]
+        z0 = torch.cat([r[0] for r in rows]).to(device)
+        return z0, Conditions.concat(*[r[1] for r in rows]).to(device)

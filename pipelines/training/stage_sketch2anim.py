@@ -37,7 +37,7 @@ from sketch2colab.models.diffusion import VPConfig
 from sketch2colab.pipelines.config import config_from_dict, config_to_dict
 from sketch2colab.pipelines.training.baseline_data import select_training_set
 from sketch2colab.pipelines.training.data import DataConfig
-from sketch2colab.pipelines.training.generation_data import FrozenInputs, storyboard_loader
+from sketch2colab.pipelines.training.generation_data import FrozenInputCache, FrozenInputs, storyboard_loader
 from sketch2colab.pipelines.training.harness import TrainConfig
 from sketch2colab.pipelines.training.stage_teacher import eps_mse_own_shuffled_none
 
@@ -98,6 +98,7 @@ class Sketch2AnimStage:
         self.config, self.train = config, config.train
         self.frozen = FrozenInputs.load(config.vqvae_checkpoint, config.align_checkpoint, "sketch2anim_int")
         self.frozen.check_data(self.data)
+        self.inputs_cache = FrozenInputCache(self._encode_and_lift)
         self.backbone, self.vp, self.backbone_state, self.backbone_folder = load_backbone(
             config.backbone_checkpoint, self.frozen)
 
@@ -114,6 +115,9 @@ class Sketch2AnimStage:
 
     def _inputs(self, batch: dict, device: torch.device):
         self.frozen.to(device)
+        return self.inputs_cache(batch, device)
+
+    def _encode_and_lift(self, batch: dict, device: torch.device):
         z0 = self.frozen.decoder.encode(batch["features"], batch["entity_mask"])
         # 3D keyposes / trajectories measured on the motion: Sketch2Anim's training surrogates
         cond = build_conditions(batch, self.frozen.aligner, self.data.clip_frames, oracle=True)

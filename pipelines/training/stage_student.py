@@ -48,7 +48,7 @@ from sketch2colab.models.teacher import masked_mse
 from sketch2colab.pipelines.config import config_from_dict, config_to_dict
 from sketch2colab.pipelines.training.ctmc_data import phase_dataset, phase_loader
 from sketch2colab.pipelines.training.data import DataConfig
-from sketch2colab.pipelines.training.generation_data import FrozenInputs, storyboard_loader
+from sketch2colab.pipelines.training.generation_data import FrozenInputCache, FrozenInputs, storyboard_loader
 from sketch2colab.pipelines.training.harness import TRAINING_ONLY, TrainConfig
 from sketch2colab.pipelines.training.student_phase2 import (PathDraw, Phase2Parts, TargetBuilder, consistency_term,
                                                             ctmc_term, draw_ctmc, lyapunov_term, supervised_terms)
@@ -182,6 +182,7 @@ class StudentStage:
         # one set of conditions feeds both: texts are embedded when either has the text route
         uses_text = config.model.text_route or teacher.model_config.text_route
         self.text_cache = TextEmbeddingCache() if uses_text else None
+        self.inputs_cache = FrozenInputCache(self._encode_and_lift)
         self.time_map = TimeMap(self.teacher.schedule)
         self.ctmc_info = self._check_ctmc()
         self.surrogate = self._load_surrogate()
@@ -246,6 +247,9 @@ class StudentStage:
         self.teacher.to(device)
         if self.surrogate is not None:
             self.surrogate.to(device)
+        return self.inputs_cache(batch, device)
+
+    def _encode_and_lift(self, batch: dict, device: torch.device):
         z0 = self.frozen.decoder.encode(batch["features"], batch["entity_mask"])
         return z0, build_conditions(batch, self.frozen.aligner, self.data.clip_frames, text_cache=self.text_cache)
 

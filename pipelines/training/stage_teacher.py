@@ -30,7 +30,7 @@ from sketch2colab.models.diffusion import VPConfig
 from sketch2colab.models.teacher import DiffusionTeacher, masked_mse
 from sketch2colab.pipelines.config import config_to_dict
 from sketch2colab.pipelines.training.data import DataConfig
-from sketch2colab.pipelines.training.generation_data import FrozenInputs, storyboard_loader
+from sketch2colab.pipelines.training.generation_data import FrozenInputCache, FrozenInputs, storyboard_loader
 from sketch2colab.pipelines.training.harness import TrainConfig
 
 EVAL_TAUS = (0.1, 0.3, 0.5, 0.7, 0.9)
@@ -66,6 +66,7 @@ class TeacherStage:
         self.frozen = FrozenInputs.load(config.vqvae_checkpoint, config.align_checkpoint, "teacher")
         self.frozen.check_data(data)
         self.text_cache = TextEmbeddingCache() if config.model.text_route else None
+        self.inputs_cache = FrozenInputCache(self._encode_and_lift)
 
     def build_model(self) -> nn.Module:
         return build_teacher(self.config, self.frozen)
@@ -75,6 +76,9 @@ class TeacherStage:
 
     def _inputs(self, batch: dict, device: torch.device):
         self.frozen.to(device)
+        return self.inputs_cache(batch, device)
+
+    def _encode_and_lift(self, batch: dict, device: torch.device):
         z0 = self.frozen.decoder.encode(batch["features"], batch["entity_mask"])
         cond = build_conditions(batch, self.frozen.aligner, self.data.clip_frames, self.config.oracle_conditions,
                                 self.text_cache)

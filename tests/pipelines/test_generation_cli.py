@@ -8,8 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from safetensors.torch import load_file
 
+from factories import TINY_CONFIG
 from factories import train_cli as _train
 from sketch2colab.datasets.generated_shards import load_generation_records
 from sketch2colab.datasets.motion_shards import load_motion_folder
@@ -17,6 +19,9 @@ from sketch2colab.datasets.shard_folder import list_shards
 from sketch2colab.models.metrics import cross_subset
 from sketch2colab.pipelines.cli import main
 from sketch2colab.pipelines.training import harness
+from sketch2colab.pipelines.training.data import collate_batch
+from sketch2colab.pipelines.training.experiment import load_experiment
+from sketch2colab.pipelines.training.stage_teacher import TeacherStage
 
 SMALL_VQVAE = ["vqvae.model.width=32", "vqvae.model.latent_dim=16", "vqvae.model.codebook_sizes=[32, 32]",
                "vqvae.train.batch_size=8", "vqvae.train.warmup_steps=2"]
@@ -138,6 +143,35 @@ def test_a_teacher_with_the_text_route_trains_on_the_clip_labels_and_samples(tea
     assert main(["sample", "--checkpoint", str(run), "--storyboard", str(teacher_run["storyboard"]), "--out", str(out),
                  "--split", "val", "--sampler", "ddim", "--steps", "2", "--clip", clip.clip_id]) == 0
     assert np.isfinite(next(load_motion_folder(out)).positions).all()
+
+
+def test_the_teacher_stage_computes_each_clips_frozen_inputs_once_and_reuses_them_exactly(teacher_run):
+    data = [f"data.motion_dir={teacher_run['motion']}", f"data.storyboard_dir={teacher_run['storyboard']}"]
+    config = load_experiment(TINY_CONFIG, data + SMALL_TEACHER + [f"teacher.vqvae_checkpoint={teacher_run['vqvae']}",
+                                                                  f"teacher.align_checkpoint={teacher_run['align']}"])
+    stage = TeacherStage(config.data, config.teacher)
+    items = [stage.build_loader("train").dataset[i] for i in range(6)]
+    keyframes = [int(item["kf_time"].shape[0]) for item in items]
+    assert len(set(keyframes)) > 1  # the batches below pad to different keyframe counts
+    calls = []
+    compute = stage.inputs_cache.compute
+    stage.inputs_cache.compute = lambda batch, device: calls.append(list(batch["clip_id"])) or compute(batch, device)
+    torch.manual_seed(0)
+    teacher = stage.build_model().eval()
+    cpu = torch.device("cpu")
+    for rows in ([0, 1, 2], [2, 3, 4, 5], [5, 0, 3], [4, 1]):
+        batch = collate_batch([items[i] for i in rows], 2, 1)
+        z0, cond = stage._inputs(batch, cpu)
+        z0_direct, cond_direct = stage._encode_and_lift(batch, cpu)  # what every step computed before
+        assert torch.allclose(z0, z0_direct, atol=1e-5)
+        assert cond.keyposes_3d.shape == cond_direct.keyposes_3d.shape  # re-padded to this batch's K
+        mask = batch["entity_mask"]
+        tau = torch.linspace(0.1, 0.9, len(rows))
+        with torch.no_grad():
+            eps, eps_direct = (teacher.eps(z0, tau, c, mask) for c in (cond, cond_direct))
+        assert torch.allclose(eps, eps_direct, atol=1e-5)
+    # computed when a batch had a clip not seen before; the last two batches were all cached
+    assert [len(c) for c in calls] == [3, 4] and len(stage.inputs_cache) == 6
 
 
 def test_render_plays_a_generated_clip_next_to_its_reference(teacher_run):
