@@ -219,6 +219,7 @@ class MotionWindowDataset(Dataset):
                                                                                             cfg.window_stride))
         self.windows = [(i, s) for i, c in enumerate(self.clips) for s in starts(c)]
         self._features = [_raw_features(c) for c in self.clips]
+        self._boards: dict[int, dict[str, np.ndarray]] = {}  # storyboard arrays per clip, made on first use
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -235,8 +236,21 @@ class MotionWindowDataset(Dataset):
             "object_anchors": clip.object_anchors[:, sl],
         }
         if self.storyboards is not None:
-            item.update(storyboard_arrays(self.storyboards[clip.clip_id], clip, self.cfg, self.max_humans))
+            item.update(self._storyboard_arrays(ci))
         return item
+
+    def _storyboard_arrays(self, ci: int) -> dict[str, np.ndarray]:
+        """:func:`storyboard_arrays` of clip ``ci``, made once: they depend on nothing but the clip
+        and its storyboard (resampling the polylines was most of an item's cost), and are
+        read-only (``collate_batch`` copies them into the batch)."""
+        arrays = self._boards.get(ci)
+        if arrays is None:
+            clip = self.clips[ci]
+            arrays = storyboard_arrays(self.storyboards[clip.clip_id], clip, self.cfg, self.max_humans)
+            for a in arrays.values():
+                a.setflags(write=False)
+            self._boards[ci] = arrays
+        return arrays
 
 
 def why_no_items(dataset: MotionWindowDataset, split: str) -> str:

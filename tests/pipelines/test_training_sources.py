@@ -115,3 +115,22 @@ def test_align_items_are_whole_120_frame_clips(training_chain):
     motion_only = MotionWindowDataset(clips, _stats(clips), cfg, 2, 1)
     assert len(motion_only) == len(clips) * len(window_starts(120, 40, cfg.window_stride))
     assert torch.is_tensor(collate_batch([motion_only[0]], 2, 1)["features"])
+
+
+def test_storyboard_arrays_are_made_once_per_clip_read_only_and_equal_to_a_fresh_make(training_chain):
+    from sketch2colab.pipelines.training.data import storyboard_arrays
+
+    cfg = DataConfig(motion_dir=str(training_chain["motion"]), storyboard_dir=str(training_chain["storyboard"]))
+    clips, sbs = read_split(cfg, "train", True)
+    ds = MotionWindowDataset(clips, _stats(clips), cfg, 2, 1, storyboards=sbs)
+    first, again = ds[1], ds[1]
+    fresh = storyboard_arrays(sbs[first["clip_id"]], ds.clips[1], cfg, 2)
+    assert set(fresh) <= set(first)
+    for name, array in fresh.items():
+        np.testing.assert_array_equal(first[name], array)
+        assert again[name] is first[name] and not first[name].flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        first["tr_2d"][0, 0, 0] = 1.0
+    batch = collate_batch([first, again], 2, 1)  # the batch owns its copy
+    batch["tr_2d"][0] += 1.0
+    np.testing.assert_array_equal(ds[1]["tr_2d"], fresh["tr_2d"])
