@@ -341,6 +341,24 @@ def _collate_storyboards(items: list[dict], max_humans: int, max_objects: int) -
     return out
 
 
+#: the keyframe axis K of each collated storyboard tensor (padded to the batch's largest K)
+KEYFRAME_AXIS = {"kf_2d": 1, "kf_3d": 1, "kf_vis": 1, "kf_time": 1, "kf_mask": 1, "sil": 2, "obj_3d": 2}
+
+
+def batch_row(batch: dict, i: int) -> dict:
+    """Clip ``i`` of a collated batch as ``collate_batch`` of that item alone gives it: every
+    tensor and list cut to ``[i:i + 1]``, the keyframe axis to the clip's own keyframe count."""
+    k = int(batch["kf_mask"][i].sum()) if "kf_mask" in batch else None
+    row = {}
+    for name, value in batch.items():
+        if isinstance(value, (torch.Tensor, list, tuple)):
+            value = value[i:i + 1]
+        if k is not None and name in KEYFRAME_AXIS:
+            value = value.narrow(KEYFRAME_AXIS[name], 0, k)
+        row[name] = value
+    return row
+
+
 class ResumableSampler(DistributedSampler):
     """DistributedSampler (one replica when not distributed) that can start mid-epoch.
 

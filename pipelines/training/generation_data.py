@@ -20,7 +20,7 @@ from sketch2colab.datasets.errors import ConfigError, InputFormatError
 from sketch2colab.models.align import StoryboardAligner
 from sketch2colab.models.decoder_api import FrozenAligner, FrozenDecoder, fingerprint
 from sketch2colab.models.denoiser import Conditions
-from sketch2colab.pipelines.training.data import DataConfig, MotionWindowDataset, collate_batch, read_split
+from sketch2colab.pipelines.training.data import DataConfig, MotionWindowDataset, batch_row, collate_batch, read_split
 from sketch2colab.pipelines.training.harness import TrainConfig, make_loader
 
 
@@ -97,10 +97,12 @@ class FrozenInputCache:
     the clip: the encoder and aligner are frozen (``FrozenDecoder`` / eval mode, no gradient),
     a generation stage reads whole clips (no window choice, no augmentation) and each clip has
     one storyboard. So every epoch after the first would recompute the same values; on the tiny
-    config that recomputation was about a third of a teacher step's CPU time
-    (``benchmarks/teacher_step_speed.py``). Keyed by clip id (unique within a motion folder);
-    a batch with any clip not yet seen is computed whole and its new rows stored. Rows of
-    different batches are re-padded to the batch's largest keyframe count by
+    config that was about a third of a teacher step's CPU time (``benchmarks/teacher_step_speed.py``).
+
+    Keyed by clip id (unique within a motion folder). A clip not seen before is computed alone,
+    as the batch of one ``collate_batch`` makes of it (:func:`~.data.batch_row`), so its values
+    do not depend on which batch first held it: a resumed run looks up exactly what an
+    uninterrupted one does. Rows are re-padded to each batch's largest keyframe count by
     :meth:`Conditions.concat` (padding masked, as ``collate_batch`` pads). About 35 kB per clip
     on the tiny config, kept on the device the stage trains on.
     """
@@ -114,11 +116,10 @@ class FrozenInputCache:
 
     def __call__(self, batch: dict, device: torch.device) -> tuple[torch.Tensor, Conditions]:
         ids = list(batch["clip_id"])
-        if any(clip not in self._rows for clip in ids):
-            z0, cond = self.compute(batch, device)
-            for i, clip in enumerate(ids):
-                if clip not in self._rows:
-                    self._rows[clip] = (z0[i:i + 1].detach(), cond.select(torch.tensor([i], device=z0.device)))
+        for i, clip in enumerate(ids):
+            if clip not in self._rows:
+                z0, cond = self.compute(batch_row(batch, i), device)
+                self._rows[clip] = (z0.detach(), cond)
         rows = [self._rows[clip] for clip in ids]
         z0 = torch.cat([r[0] for r in rows]).to(device)
         return z0, Conditions.concat(*[r[1] for r in rows]).to(device)

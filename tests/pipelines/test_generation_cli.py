@@ -170,8 +170,12 @@ def test_the_teacher_stage_computes_each_clips_frozen_inputs_once_and_reuses_the
         with torch.no_grad():
             eps, eps_direct = (teacher.eps(z0, tau, c, mask) for c in (cond, cond_direct))
         assert torch.allclose(eps, eps_direct, atol=1e-5)
-    # computed when a batch had a clip not seen before; the last two batches were all cached
-    assert [len(c) for c in calls] == [3, 4] and len(stage.inputs_cache) == 6
+    # each clip computed once, alone, when first seen; the last two batches were all cached
+    assert calls == [[items[i]["clip_id"]] for i in range(6)] and len(stage.inputs_cache) == 6
+    # a clip's cached values are its batch-of-one values, whichever batch first held it
+    z0_alone, cond_alone = stage._encode_and_lift(collate_batch([items[2]], 2, 1), cpu)
+    z0, cond = stage._inputs(collate_batch([items[2]], 2, 1), cpu)
+    assert torch.equal(z0, z0_alone) and torch.equal(cond.paths_3d, cond_alone.paths_3d)
 
 
 def test_render_plays_a_generated_clip_next_to_its_reference(teacher_run):

@@ -134,3 +134,22 @@ def test_storyboard_arrays_are_made_once_per_clip_read_only_and_equal_to_a_fresh
     batch = collate_batch([first, again], 2, 1)  # the batch owns its copy
     batch["tr_2d"][0] += 1.0
     np.testing.assert_array_equal(ds[1]["tr_2d"], fresh["tr_2d"])
+
+
+def test_batch_row_is_the_batch_of_that_item_alone(training_chain):
+    from sketch2colab.pipelines.training.data import batch_row
+
+    cfg = DataConfig(motion_dir=str(training_chain["motion"]), storyboard_dir=str(training_chain["storyboard"]))
+    clips, sbs = read_split(cfg, "train", True)
+    ds = MotionWindowDataset(clips, _stats(clips), cfg, 2, 1, storyboards=sbs)
+    items = [ds[i] for i in range(6)]
+    assert len({it["kf_time"].shape[0] for it in items}) > 1  # rows padded to the batch's K
+    batch = collate_batch(items, 2, 1)
+    for i, item in enumerate(items):
+        row, alone = batch_row(batch, i), collate_batch([item], 2, 1)
+        assert row.keys() == alone.keys()
+        for name, value in alone.items():
+            if torch.is_tensor(value):
+                assert torch.equal(row[name], value), name
+            else:
+                assert row[name] == value, name
