@@ -103,7 +103,7 @@ class FrozenInputCache:
     as the batch of one ``collate_batch`` makes of it (:func:`~.data.batch_row`), so its values
     do not depend on which batch first held it: a resumed run looks up exactly what an
     uninterrupted one does. Rows are re-padded to each batch's largest keyframe count by
-    :meth:`Conditions.concat` (padding masked, as ``collate_batch`` pads). About 35 kB per clip
+    :meth:`Conditions.concat` (padding masked, as ``collate_batch`` pads). About 28 kB per clip
     on the tiny config, kept on the device the stage trains on.
     """
 
