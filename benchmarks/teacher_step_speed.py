@@ -13,7 +13,8 @@ Runs on older checkouts too (it uses only ``load_experiment``, ``run_stage``, ``
 it from each checkout with the same ``--fit-dir`` to measure the code before and after a change.
 ``--breakdown STEPS`` also prints where a step's CPU time goes (the DataLoader's batch, the
 stage's inputs — z_0 and the lifted storyboard —, the teacher's loss with its self-conditioning
-pass, backward, AdamW), mean over STEPS steps after one epoch of warm-up.
+pass, backward, AdamW), mean over STEPS steps after one epoch of warm-up, and the memory the
+stage's frozen-input cache then holds per clip.
 
 Usage: ``python benchmarks/teacher_step_speed.py --fit-dir DIR [--stage teacher|student] [--seconds 60] [--rounds 3]
 [--threads 1] [--breakdown 20] [--set teacher.train.batch_size=8 ...]``
@@ -65,9 +66,10 @@ def steps_per_cpu_s(stage: str, fit_dir: Path, work: Path, seconds: float, overr
     return json.loads((run_dir / "latest.json").read_text())["step"] / seconds
 
 
-def step_breakdown(fit_dir: Path, steps: int, overrides: list[str]) -> dict[str, float]:
+def step_breakdown(fit_dir: Path, steps: int, overrides: list[str]) -> tuple[dict[str, float], list[int]]:
     """CPU ms per training step of each part, mean over ``steps`` steps after one epoch of warm-up;
-    the stage's own pieces with a plain AdamW (no harness: gradient clipping and EMA not in it)."""
+    the stage's own pieces with a plain AdamW (no harness: gradient clipping and EMA not in it).
+    Also the bytes per clip its frozen-input cache holds after the epoch ([] on checkouts without one)."""
     config = load_experiment(CONFIG, _sets(fit_dir, overrides))
     stage = TeacherStage(config.data, config.teacher)
     torch.manual_seed(0)
@@ -97,7 +99,8 @@ def step_breakdown(fit_dir: Path, steps: int, overrides: list[str]) -> dict[str,
         if i >= warmup:
             for (_, t0), (name, t1) in zip(marks, marks[1:]):
                 totals[name] = totals.get(name, 0.0) + 1000.0 * (t1 - t0) / steps
-    return totals
+    cache = getattr(stage, "inputs_cache", None)
+    return totals, cache.row_bytes() if cache is not None else []
 
 
 def main() -> None:
@@ -130,12 +133,16 @@ def main() -> None:
     print(f"median {statistics.median(rates):.3f} steps per CPU s over {args.rounds} rounds: "
           + " ".join(f"{x:.3f}" for x in rates))
     if args.breakdown and args.stage == "teacher":
-        parts = step_breakdown(fit_dir, args.breakdown, args.overrides)
+        parts, row_bytes = step_breakdown(fit_dir, args.breakdown, args.overrides)
         total = sum(parts.values())
         print(f"\nCPU ms per step by part (mean of {args.breakdown} steps after one epoch, no harness), "
               f"total {total:.0f}")
         for part, ms in parts.items():
             print(f"  {part:<9} {ms:7.1f} ms  {100 * ms / total:5.1f} %")
+        if row_bytes:
+            kb = [b / 1e3 for b in row_bytes]
+            print(f"frozen-input cache: {len(kb)} clips, {min(kb):.1f}–{max(kb):.1f} kB per clip "
+                  f"(mean {sum(kb) / len(kb):.1f})")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 

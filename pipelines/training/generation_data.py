@@ -9,7 +9,7 @@ those frozen networks make of each clip (z_0 and the lifted conditions), compute
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Callable
 
@@ -103,8 +103,9 @@ class FrozenInputCache:
     as the batch of one ``collate_batch`` makes of it (:func:`~.data.batch_row`), so its values
     do not depend on which batch first held it: a resumed run looks up exactly what an
     uninterrupted one does. Rows are re-padded to each batch's largest keyframe count by
-    :meth:`Conditions.concat` (padding masked, as ``collate_batch`` pads). About 28 kB per clip
-    on the tiny config, kept on the device the stage trains on.
+    :meth:`Conditions.concat` (padding masked, as ``collate_batch`` pads). Kept on the device the
+    stage trains on: 27.5–29.1 kB per clip on the tiny config (:meth:`row_bytes`, printed by
+    ``benchmarks/teacher_step_speed.py --breakdown``).
     """
 
     def __init__(self, compute: Inputs) -> None:
@@ -113,6 +114,11 @@ class FrozenInputCache:
 
     def __len__(self) -> int:
         return len(self._rows)
+
+    def row_bytes(self) -> list[int]:
+        """Bytes held per cached clip (z_0 and every conditions tensor)."""
+        return [sum(t.numel() * t.element_size() for t in (z0, *(getattr(c, f.name) for f in fields(c))))
+                for z0, c in self._rows.values()]
 
     def __call__(self, batch: dict, device: torch.device) -> tuple[torch.Tensor, Conditions]:
         ids = list(batch["clip_id"])

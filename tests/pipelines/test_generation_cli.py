@@ -172,6 +172,7 @@ def test_the_teacher_stage_computes_each_clips_frozen_inputs_once_and_reuses_the
         assert torch.allclose(eps, eps_direct, atol=1e-5)
     # each clip computed once, alone, when first seen; the last two batches were all cached
     assert calls == [[items[i]["clip_id"]] for i in range(6)] and len(stage.inputs_cache) == 6
+    assert len(stage.inputs_cache.row_bytes()) == 6 and min(stage.inputs_cache.row_bytes()) > z0[0].nbytes
     # a clip's cached values are its batch-of-one values, whichever batch first held it
     z0_alone, cond_alone = stage._encode_and_lift(collate_batch([items[2]], 2, 1), cpu)
     z0, cond = stage._inputs(collate_batch([items[2]], 2, 1), cpu)
