@@ -29,6 +29,7 @@ import torch
 
 from sketch2colab.datasets.errors import ConfigError
 
+PREDICTIONS = ("eps", "v")  # VPConfig.prediction
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 NoiseFn = Callable[[], torch.Tensor]
 StepCallback = Callable[[int, torch.Tensor], None]
@@ -45,14 +46,25 @@ class VPConfig:
     predictions no clip has: at large τ, ẑ_0 = (z − √(1 − ᾱ) ε̂) / √ᾱ multiplies the error of ε̂
     by up to 1 / √ᾱ_T ≈ 160, and an under-trained teacher's DDIM samples otherwise leave the data's
     range (std 12 instead of 1 measured on a tiny run).
+
+    ``prediction`` (not in the paper): what the network outputs. ``"eps"``: ε̂ itself, trained
+    on ‖ε̂ − ε‖² (the paper's loss). ``"v"``: v̂ ≈ v = √ᾱ ε − √(1 − ᾱ) z_0 (Salimans & Ho 2022),
+    trained on ‖v̂ − v‖², and ε̂ = √(1 − ᾱ) z_τ + √ᾱ v̂ (an identity, so every sampler, CFG and
+    the PF velocity of S7 still see ε̂). It removes the error amplification above at its source:
+    near τ = 1 an ε-network must copy z_τ into ε̂ to within 1 % (a tiny run's ε-MSE stays 0.011
+    there, i.e. ẑ_0 off by 16 RMS), while ε̂ − ε = √ᾱ (v̂ − v) and ẑ_0 − z_0 = −√(1 − ᾱ) (v̂ − v)
+    keep a v-network's errors at their own size (``benchmarks/teacher_fit.py`` compares the two).
     """
 
     beta_start: float = 1e-4
     beta_end: float = 2e-2
     num_steps: int = 1000
     clip_z0: float = 0.0
+    prediction: str = "eps"
 
     def __post_init__(self) -> None:
+        if self.prediction not in PREDICTIONS:
+            raise ConfigError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
         if self.clip_z0 < 0:
             raise ConfigError(f"clip_z0 must be >= 0 (0 = off), got {self.clip_z0}")
         if not 0.0 < self.beta_start < self.beta_end < 1.0:
@@ -105,6 +117,22 @@ class VPSchedule:
         """ẑ_0 = (z_τ − √(1 − ᾱ_τ) ε̂) / √ᾱ_τ."""
         ab = self._expand(self.alpha_bar(tau), z)
         return (z - (1.0 - ab).sqrt() * eps_hat) / ab.sqrt()
+
+    def eps_from_prediction(self, z: torch.Tensor, out: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """ε̂ from the network's output ``out`` (``config.prediction``): out itself, or
+        √(1 − ᾱ_τ) z_τ + √ᾱ_τ v̂.  z, out (B, ...), tau (B,)."""
+        if self.config.prediction == "eps":
+            return out
+        ab = self._expand(self.alpha_bar(tau), z)
+        return (1.0 - ab).sqrt() * z + ab.sqrt() * out
+
+    def prediction_target(self, z0: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """What the network is trained to output at z_τ = √ᾱ z_0 + √(1 − ᾱ) ε: ε, or
+        v = √ᾱ_τ ε − √(1 − ᾱ_τ) z_0.  z0, noise (B, ...), tau (B,)."""
+        if self.config.prediction == "eps":
+            return noise
+        ab = self._expand(self.alpha_bar(tau), z0)
+        return (ab.sqrt() * noise - (1.0 - ab).sqrt() * z0).to(noise.dtype)
 
     def clip_eps(self, z: torch.Tensor, eps_hat: torch.Tensor, tau: torch.Tensor, bound: float) -> torch.Tensor:
         """The ε whose ẑ_0 is ``predict_z0(z, eps_hat, tau)`` clamped to [−bound, bound] (see VPConfig)."""

@@ -3,6 +3,10 @@
     ε̂_θ(z_τ, τ | C) = LatentUNet(z_τ, τ, C)        ε-prediction on the standardised latent
     L = E_{τ, z_0, ε} ‖ε̂_θ(√ᾱ_τ z_0 + √(1 − ᾱ_τ) ε, τ | C) − ε‖²   (masked to present slots)
 
+or, with ``diffusion.prediction = "v"``, the network predicts v = √ᾱ_τ ε − √(1 − ᾱ_τ) z_0 and is
+trained on ‖v̂ − v‖², with ε̂ = √(1 − ᾱ_τ) z_τ + √ᾱ_τ v̂ everywhere ε̂ is used (``models/diffusion.py``
+VPConfig says why).
+
 with 10 % condition dropout for classifier-free guidance (Supp. S4.4) and self-conditioned
 entity distances (``models/denoiser/distances``). Sampling: ancestral DDPM over the 1000 grid
 steps (the paper's teacher sampler) or DDIM-K, with CFG ω (default 1.6); the PF velocity of
@@ -50,10 +54,15 @@ class DiffusionTeacher(nn.Module):
         self.cfg, self.schedule = cfg, VPSchedule(vp)
         self.net = LatentUNet(cfg, latent_dim, max_humans, max_objects, silhouette_dim, embed_dim)
 
+    def prediction(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditions | None, entity_mask: torch.Tensor,
+                   distances: torch.Tensor | None = None) -> torch.Tensor:
+        """The network's output at z_τ: ε̂ or v̂ (``VPConfig.prediction``), (B, T, V, d)."""
+        return self.net(z, tau, cond, entity_mask, distances)[:, 0]
+
     def eps(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditions | None, entity_mask: torch.Tensor,
             distances: torch.Tensor | None = None) -> torch.Tensor:
         """ε̂_θ(z_τ, τ | C): (B, T, V, d)."""
-        return self.net(z, tau, cond, entity_mask, distances)[:, 0]
+        return self.schedule.eps_from_prediction(z, self.prediction(z, tau, cond, entity_mask, distances), tau)
 
     def guided_eps(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditions, entity_mask: torch.Tensor,
                    distances: torch.Tensor | None, weight: float) -> torch.Tensor:
@@ -102,8 +111,11 @@ class DiffusionTeacher(nn.Module):
                 first = self.eps(z_tau, tau, cond, entity_mask, None)
                 distances = distances_from_estimate(decode, self.schedule.predict_z0(z_tau, first, tau).float(),
                                                     entity_mask)
-        loss = masked_mse(self.eps(z_tau, tau, cond, entity_mask, distances), noise, entity_mask)
-        return loss, {"eps_mse": float(loss.detach()), "self_conditioned": float(distances is not None)}
+        out = self.prediction(z_tau, tau, cond, entity_mask, distances)
+        loss = masked_mse(out, self.schedule.prediction_target(z0, noise, tau), entity_mask)
+        parts = {f"{self.schedule.config.prediction}_mse": float(loss.detach()),
+                 "self_conditioned": float(distances is not None)}
+        return loss, parts
 
     @torch.no_grad()
     def sample(self, cond: Conditions, entity_mask: torch.Tensor, shape: Sequence[int], decode: Decode,

@@ -173,9 +173,10 @@ class Sketch2AnimINT(DiffusionTeacher):
         for p in self.net.parameters():
             p.requires_grad_(False)
 
-    def eps(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditions | None, entity_mask: torch.Tensor,
-            distances: torch.Tensor | None = None) -> torch.Tensor:
-        """ε̂(z_τ, τ | C): the frozen backbone run unconditioned, steered by the controls (B, T, V, d)."""
+    def prediction(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditions | None, entity_mask: torch.Tensor,
+                   distances: torch.Tensor | None = None) -> torch.Tensor:
+        """ε̂ (or v̂, as the backbone was trained) at z_τ: the frozen backbone run unconditioned,
+        steered by the controls (B, T, V, d)."""
         control = None if cond is None else self.controls(self.net, z, tau, cond, entity_mask, distances)
         return self.net(z, tau, None, entity_mask, distances, control)[:, 0]
 
@@ -203,9 +204,10 @@ class Sketch2AnimINT(DiffusionTeacher):
                 first = self.eps(z_tau, tau, cond, entity_mask, None)
                 distances = distances_from_estimate(decode, self.schedule.predict_z0(z_tau, first, tau).float(),
                                                     entity_mask)
-        eps = self.eps(z_tau, tau, cond, entity_mask, distances)
-        rec = masked_mse(eps, noise, entity_mask)
-        parts = {"eps_mse": float(rec.detach())}
+        out = self.prediction(z_tau, tau, cond, entity_mask, distances)
+        eps = self.schedule.eps_from_prediction(z_tau, out, tau)
+        rec = masked_mse(out, self.schedule.prediction_target(z0, noise, tau), entity_mask)
+        parts = {f"{self.schedule.config.prediction}_mse": float(rec.detach())}
         if truth is None or batch is None:
             return rec, parts
         motion = decode(self.schedule.predict_z0(z_tau, eps, tau).float(), entity_mask)

@@ -75,7 +75,46 @@ def test_ddpm_and_ddim_with_the_optimal_eps_sample_the_data_distribution():
     assert abs(float(ddpm.mean())) < 0.02
 
 
+def test_v_prediction_hand_case_and_identities():
+    """v = √ᾱ ε − √(1 − ᾱ) z_0; ε̂ = √(1 − ᾱ) z_τ + √ᾱ v̂ recovers ε (and ẑ_0 = z_0) from the true v."""
+    s = VPSchedule(VPConfig(prediction="v"))
+    tau = torch.tensor([0.5])
+    ab = float(s.alpha_bar(tau))  # ᾱ_0.5 = 0.0785872… (the grid value)
+    z0, eps = torch.tensor([[2.0]], dtype=torch.float64), torch.tensor([[-1.0]], dtype=torch.float64)
+    v = s.prediction_target(z0, eps, tau)
+    assert float(v) == pytest.approx(math.sqrt(ab) * -1.0 - math.sqrt(1 - ab) * 2.0, rel=1e-12)
+    gen = torch.Generator().manual_seed(3)
+    z0, eps = torch.randn(5, 7, generator=gen, dtype=torch.float64), torch.randn(5, 7, generator=gen, dtype=torch.float64)
+    taus = torch.tensor([1e-3, 0.2, 0.5, 0.9, 1.0])
+    z = s.add_noise(z0, eps, taus)
+    eps_hat = s.eps_from_prediction(z, s.prediction_target(z0, eps, taus), taus)
+    assert torch.allclose(eps_hat, eps, atol=1e-9)
+    assert torch.allclose(s.predict_z0(z, eps_hat, taus), z0, atol=1e-6)
+    # an error in v̂ reaches ε̂ scaled by √ᾱ (≈ 0.0064 at τ = 1), not amplified
+    err = 0.1 * torch.ones_like(z)
+    moved = s.eps_from_prediction(z, s.prediction_target(z0, eps, taus) + err, taus) - eps_hat
+    assert torch.allclose(moved, 0.1 * s.alpha_bar(taus).sqrt()[:, None].expand_as(z), atol=1e-12)
+    # "eps" leaves the output and the target as they are
+    e = VPSchedule()
+    assert torch.equal(e.eps_from_prediction(z, eps, taus), eps) and torch.equal(e.prediction_target(z0, eps, taus), eps)
+
+
+def test_ddim_with_the_optimal_v_samples_the_data_distribution():
+    """The optimal v̂ for N(0, σ² I) data, through eps_from_prediction, drives DDIM to N(0, σ²)."""
+    s = VPSchedule(VPConfig(prediction="v"))
+
+    def eps_fn(z, tau):  # E[v | z] = √ᾱ E[ε | z] − √(1 − ᾱ) E[z_0 | z]
+        ab = s.alpha_bar(tau).reshape(-1, 1).to(z.dtype)
+        e = optimal_eps(s, z, tau)
+        v = ab.sqrt() * e - (1 - ab).sqrt() * (z - (1 - ab).sqrt() * e) / ab.sqrt()
+        return s.eps_from_prediction(z, v, tau)
+    start = torch.randn(4000, 1, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    assert float(ddim_sample(eps_fn, start, s, steps=250).std()) == pytest.approx(SIGMA, rel=0.03)
+
+
 def test_bad_schedule_and_steps_are_refused():
+    with pytest.raises(ConfigError, match="prediction"):
+        VPConfig(prediction="x0")
     with pytest.raises(ConfigError, match="beta_start"):
         VPConfig(beta_start=0.1, beta_end=0.01)
     with pytest.raises(ConfigError, match="DDIM steps"):

@@ -43,6 +43,31 @@ def test_the_loss_learns_a_fixed_batch():
     assert parts["self_conditioned"] == 1.0  # the distances came from the first pass's estimate
 
 
+def test_v_prediction_teacher_trains_on_v_and_gives_eps():
+    """diffusion.prediction = "v": the loss is the masked MSE of the network's output against
+    v = √ᾱ ε − √(1 − ᾱ) z_0, and eps() is √(1 − ᾱ) z_τ + √ᾱ v̂."""
+    torch.manual_seed(0)
+    teacher = DiffusionTeacher(DenoiserConfig(**{**SMALL, "cond_dropout": 0.0, "self_condition": 0.0}),
+                               VPConfig(prediction="v"), D_LAT, H, O, SIL, EMB)
+    for p in teacher.net.parameters():  # make the zero-initialised head non-zero
+        p.data.add_(0.05 * torch.randn_like(p))
+    z0, mask, cond = torch.randn(2, T, H + O, D_LAT), torch.ones(2, H + O, dtype=torch.bool), make_conditions()
+    loss, parts = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(5))
+    g = torch.Generator().manual_seed(5)  # replay the loss's draws: dropout, τ, noise, self-conditioning
+    torch.rand(2, generator=g)
+    tau = 1e-3 + (1 - 1e-3) * torch.rand(2, generator=g)
+    noise = torch.randn(z0.shape, generator=g)
+    s = teacher.schedule
+    z_tau = s.add_noise(z0, noise, tau).float()
+    with torch.no_grad():
+        out = teacher.prediction(z_tau, tau, cond, mask)
+        eps = teacher.eps(z_tau, tau, cond, mask)
+    ab = s.alpha_bar(tau).float()[:, None, None, None]
+    assert float(loss.detach()) == pytest.approx(float(((out - (ab.sqrt() * noise - (1 - ab).sqrt() * z0)) ** 2).mean()), rel=1e-5)
+    assert set(parts) == {"v_mse", "self_conditioned"}
+    assert torch.allclose(eps, (1 - ab).sqrt() * z_tau + ab.sqrt() * out, atol=1e-6)
+
+
 def test_samples_are_seeded_per_clip_whatever_the_batch():
     teacher = make_teacher().eval()
     cond, mask = make_conditions(), torch.ones(2, H + O, dtype=torch.bool)
