@@ -133,15 +133,18 @@ def _check_resumable(out_dir: Path, info: FolderInfo) -> None:
 
 
 def _items(pairs: Sequence[tuple[Storyboard, MotionClip]], generator) -> list[dict]:
-    """Collate-ready items of (storyboard, reference clip) pairs, built by the training loader's code."""
+    """Collate-ready items of (storyboard, reference clip) pairs, built by the training loader's code.
+
+    Each item carries its pair's storyboard, also when it is another clip's (a shuffled-storyboard
+    control): the loader joins clips to storyboards by clip id, so each pair gets its own one-clip
+    dataset whose only storyboard is the pair's."""
     c = generator.frozen.decoder.config
-    ds = MotionWindowDataset([clip for _, clip in pairs], generator.frozen.decoder.stats, generator.data,
-                             c.max_humans, c.max_objects, storyboards={sb.clip_id: sb for sb, _ in pairs})
-    if len(ds) != len(pairs):
-        bad = [clip.clip_id for _, clip in pairs if clip.num_frames != generator.data.clip_frames]
+    bad = [clip.clip_id for _, clip in pairs if clip.num_frames != generator.data.clip_frames]
+    if bad:
         raise InputFormatError(f"clips {bad[:3]} have another length than the {generator.data.clip_frames} "
                                f"frames the generator was trained on")
-    return [ds[i] for i in range(len(ds))]
+    return [MotionWindowDataset([clip], generator.frozen.decoder.stats, generator.data, c.max_humans, c.max_objects,
+                                storyboards={clip.clip_id: sb})[0] for sb, clip in pairs]
 
 
 def generated_clip(ref: MotionClip, motion: dict[str, torch.Tensor], b: int, clip_id: str) -> MotionClip:

@@ -153,3 +153,26 @@ def test_batch_row_is_the_batch_of_that_item_alone(training_chain):
                 assert torch.equal(row[name], value), name
             else:
                 assert row[name] == value, name
+
+
+def test_sampling_items_carry_each_pairs_own_storyboard_also_another_clips(training_chain):
+    """s2c sample's items (sample_stage._items): a (storyboard of clip j, clip i) pair — the
+    shuffled-storyboard control — is conditioned on clip j's storyboard, not on clip i's own."""
+    from types import SimpleNamespace
+
+    from sketch2colab.pipelines.sample_stage import _items
+
+    cfg = DataConfig(motion_dir=str(training_chain["motion"]), storyboard_dir=str(training_chain["storyboard"]))
+    clips, sbs = read_split(cfg, "train", True)
+    clips = clips[:3]
+    generator = SimpleNamespace(data=cfg, frozen=SimpleNamespace(decoder=SimpleNamespace(
+        config=SimpleNamespace(max_humans=2, max_objects=1), stats=_stats(clips))))
+    boards = [sbs[c.clip_id] for c in clips]
+    rolled = boards[1:] + boards[:1]
+    own, shuffled = _items(list(zip(boards, clips)), generator), _items(list(zip(rolled, clips)), generator)
+    for i, (a, b) in enumerate(zip(own, shuffled)):
+        assert a["clip_id"] == b["clip_id"] == clips[i].clip_id  # the clip (metadata, seed) stays
+        np.testing.assert_array_equal(a["kf_2d"], np.asarray(boards[i].keyposes_2d, np.float32))
+        np.testing.assert_array_equal(b["kf_2d"], np.asarray(rolled[i].keyposes_2d, np.float32))
+        np.testing.assert_array_equal(b["tr_2d"], own[(i + 1) % 3]["tr_2d"])
+        np.testing.assert_array_equal(b["positions"], a["positions"])
