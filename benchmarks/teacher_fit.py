@@ -6,7 +6,10 @@ and CFG ω = 1.6, and prints on the same val clips:
 
     (a) the teacher conditioned on each clip's own storyboard,
     (b) the same teacher given the storyboards rolled by one clip (clip i generated from
-        storyboard i + 1, evaluated against storyboard and reference i),
+        storyboard i + 1, evaluated against storyboard and reference i). Samples are seeded
+        per conditioning storyboard (``s2c sample``'s rule), so these are (a)'s samples rolled by
+        one (up to the float rounding of another batch): (b) scores them so instead of sampling
+        them again, and its foot-skate, which does not look at the storyboard, equals (a)'s,
     (c) the VQ-VAE reconstruction of the ground truth (the ceiling of anything decoded),
 
 Key-2D, Key-3D, Traj-2D, Traj-3D (``pipelines/evaluation/clip_metrics.py``) and foot-skate,
@@ -157,15 +160,13 @@ def main() -> None:
     boards = [sb for sb in load_storyboard_folder(sb_dir, "val") if sb.clip_id in refs][:args.val_clips]
     if len(boards) < 2:
         raise SystemExit(f"only {len(boards)} val storyboards; raise --sequences")
-    rolled = boards[1:] + boards[:1]
     config = SampleConfig(split="val", seed=args.seed, batch_size=len(boards))
-    rows: dict[str, list[dict]] = {}
-    for name, conditioning in (("(a) own storyboards", boards), ("(b) shuffled storyboards", rolled)):
-        began = time.perf_counter()
-        jobs = [(cond_sb, refs[cond_sb.clip_id], 0) for cond_sb in conditioning]
-        clips, _ = sample_storyboards(generator, jobs, config, "ddpm", 1000)
-        rows[name] = [clip_metrics(clip, refs[sb.clip_id], sb) for clip, sb in zip(clips, boards)]
-        print(f"{name}: DDPM-1000 on {len(boards)} clips in {time.perf_counter() - began:.0f} s wall")
+    began = time.perf_counter()
+    clips, _ = sample_storyboards(generator, [(sb, refs[sb.clip_id], 0) for sb in boards], config, "ddpm", 1000)
+    print(f"DDPM-1000 on {len(boards)} clips in {time.perf_counter() - began:.0f} s wall")
+    rolled = clips[1:] + clips[:1]  # clip i from storyboard i + 1 (module docstring)
+    rows = {name: [clip_metrics(clip, refs[sb.clip_id], sb) for clip, sb in zip(generated, boards)]
+            for name, generated in (("(a) own storyboards", clips), ("(b) shuffled storyboards", rolled))}
     recon = vqvae_reconstruction(generator, boards, refs)
     rows["(c) VQ-VAE reconstruction"] = [clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(recon, boards)]
 

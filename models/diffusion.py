@@ -47,13 +47,16 @@ class VPConfig:
     by up to 1 / √ᾱ_T ≈ 160, and an under-trained teacher's DDIM samples otherwise leave the data's
     range (std 12 instead of 1 measured on a tiny run).
 
-    ``prediction`` (not in the paper): what the network outputs. ``"eps"``: ε̂ itself, trained
-    on ‖ε̂ − ε‖² (the paper's loss). ``"v"``: v̂ ≈ v = √ᾱ ε − √(1 − ᾱ) z_0 (Salimans & Ho 2022),
-    trained on ‖v̂ − v‖², and ε̂ = √(1 − ᾱ) z_τ + √ᾱ v̂ (an identity, so every sampler, CFG and
-    the PF velocity of S7 still see ε̂). It removes the error amplification above at its source:
-    near τ = 1 an ε-network must copy z_τ into ε̂ to within 1 % (a tiny run's ε-MSE stays 0.011
-    there, i.e. ẑ_0 off by 16 RMS), while ε̂ − ε = √ᾱ (v̂ − v) and ẑ_0 − z_0 = −√(1 − ᾱ) (v̂ − v)
-    keep a v-network's errors at their own size (``benchmarks/teacher_fit.py`` compares the two).
+    ``prediction`` (not in the paper): what the network outputs. ``"eps"``: ε̂ itself. ``"v"``:
+    v̂ ≈ v = √ᾱ ε − √(1 − ᾱ) z_0 (Salimans & Ho 2022), with ε̂ = √(1 − ᾱ) z_τ + √ᾱ v̂ (an identity,
+    so every sampler, CFG and the PF velocity of S7 still see ε̂). It removes the error
+    amplification above at its source: near τ = 1 an ε-network must copy z_τ into ε̂ to within
+    1 % (a tiny run's ε-MSE stays 0.011 there, ẑ_0 off by 16 RMS), while ε̂ − ε = √ᾱ (v̂ − v) and
+    ẑ_0 − z_0 = −√(1 − ᾱ) (v̂ − v) keep a v-network's errors at their own size.
+
+    ``loss``: ``"eps"`` trains on ‖ε̂ − ε‖² (the paper's loss, for either ``prediction``: with
+    "v" it is ᾱ ‖v̂ − v‖²), ``"v"`` on ‖v̂ − v‖² (= ‖ε̂ − ε‖² / ᾱ, which moves weight to
+    large τ). ``benchmarks/teacher_noise_levels.py`` prints the errors per τ and the DDIM samples.
     """
 
     beta_start: float = 1e-4
@@ -61,10 +64,13 @@ class VPConfig:
     num_steps: int = 1000
     clip_z0: float = 0.0
     prediction: str = "eps"
+    loss: str = "eps"
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTIONS:
             raise ConfigError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        if self.loss not in PREDICTIONS:
+            raise ConfigError(f"loss must be one of {PREDICTIONS}, got {self.loss!r}")
         if self.clip_z0 < 0:
             raise ConfigError(f"clip_z0 must be >= 0 (0 = off), got {self.clip_z0}")
         if not 0.0 < self.beta_start < self.beta_end < 1.0:
@@ -126,13 +132,16 @@ class VPSchedule:
         ab = self._expand(self.alpha_bar(tau), z)
         return (1.0 - ab).sqrt() * z + ab.sqrt() * out
 
-    def prediction_target(self, z0: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        """What the network is trained to output at z_τ = √ᾱ z_0 + √(1 − ᾱ) ε: ε, or
-        v = √ᾱ_τ ε − √(1 − ᾱ_τ) z_0.  z0, noise (B, ...), tau (B,)."""
-        if self.config.prediction == "eps":
-            return noise
+    def prediction_loss(self, z: torch.Tensor, out: torch.Tensor, z0: torch.Tensor, noise: torch.Tensor,
+                        tau: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(prediction, target) whose MSE is ``config.loss`` for the network output ``out`` at
+        z = z_τ = √ᾱ z_0 + √(1 − ᾱ) ε: (ε̂, ε), or (v̂, v = √ᾱ_τ ε − √(1 − ᾱ_τ) z_0), v̂ being ``out``
+        itself or, for an ε-network, (ε̂ − √(1 − ᾱ) z_τ) / √ᾱ.  All (B, ...), tau (B,)."""
+        if self.config.loss == "eps":
+            return self.eps_from_prediction(z, out, tau), noise
         ab = self._expand(self.alpha_bar(tau), z0)
-        return (ab.sqrt() * noise - (1.0 - ab).sqrt() * z0).to(noise.dtype)
+        v = (ab.sqrt() * noise - (1.0 - ab).sqrt() * z0).to(noise.dtype)
+        return (out if self.config.prediction == "v" else (out - (1.0 - ab).sqrt() * z) / ab.sqrt()), v
 
     def clip_eps(self, z: torch.Tensor, eps_hat: torch.Tensor, tau: torch.Tensor, bound: float) -> torch.Tensor:
         """The ε whose ẑ_0 is ``predict_z0(z, eps_hat, tau)`` clamped to [−bound, bound] (see VPConfig)."""

@@ -3,9 +3,9 @@
     ε̂_θ(z_τ, τ | C) = LatentUNet(z_τ, τ, C)        ε-prediction on the standardised latent
     L = E_{τ, z_0, ε} ‖ε̂_θ(√ᾱ_τ z_0 + √(1 − ᾱ_τ) ε, τ | C) − ε‖²   (masked to present slots)
 
-or, with ``diffusion.prediction = "v"``, the network predicts v = √ᾱ_τ ε − √(1 − ᾱ_τ) z_0 and is
-trained on ‖v̂ − v‖², with ε̂ = √(1 − ᾱ_τ) z_τ + √ᾱ_τ v̂ everywhere ε̂ is used (``models/diffusion.py``
-VPConfig says why).
+or, with ``diffusion.prediction = "v"``, the network predicts v = √ᾱ_τ ε − √(1 − ᾱ_τ) z_0 and
+ε̂ = √(1 − ᾱ_τ) z_τ + √ᾱ_τ v̂ everywhere ε̂ is used; ``diffusion.loss = "v"`` trains on ‖v̂ − v‖²
+instead (``models/diffusion.py`` VPConfig says why and what each changes).
 
 with 10 % condition dropout for classifier-free guidance (Supp. S4.4) and self-conditioned
 entity distances (``models/denoiser/distances``). Sampling: ancestral DDPM over the 1000 grid
@@ -112,8 +112,8 @@ class DiffusionTeacher(nn.Module):
                 distances = distances_from_estimate(decode, self.schedule.predict_z0(z_tau, first, tau).float(),
                                                     entity_mask)
         out = self.prediction(z_tau, tau, cond, entity_mask, distances)
-        loss = masked_mse(out, self.schedule.prediction_target(z0, noise, tau), entity_mask)
-        parts = {f"{self.schedule.config.prediction}_mse": float(loss.detach()),
+        loss = masked_mse(*self.schedule.prediction_loss(z_tau, out, z0, noise, tau), entity_mask)
+        parts = {f"{self.schedule.config.loss}_mse": float(loss.detach()),
                  "self_conditioned": float(distances is not None)}
         return loss, parts
 

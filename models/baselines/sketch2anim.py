@@ -206,8 +206,8 @@ class Sketch2AnimINT(DiffusionTeacher):
                                                     entity_mask)
         out = self.prediction(z_tau, tau, cond, entity_mask, distances)
         eps = self.schedule.eps_from_prediction(z_tau, out, tau)
-        rec = masked_mse(out, self.schedule.prediction_target(z0, noise, tau), entity_mask)
-        parts = {f"{self.schedule.config.prediction}_mse": float(rec.detach())}
+        rec = masked_mse(*self.schedule.prediction_loss(z_tau, out, z0, noise, tau), entity_mask)
+        parts = {f"{self.schedule.config.loss}_mse": float(rec.detach())}
         if truth is None or batch is None:
             return rec, parts
         motion = decode(self.schedule.predict_z0(z_tau, eps, tau).float(), entity_mask)

@@ -210,9 +210,9 @@ class KeyframeTuner(nn.Module):
 
     def __init__(self, cfg: TunerConfig, slots: int, width: int, cond_channels: int, schedule: VPSchedule) -> None:
         super().__init__()
-        if schedule.config.prediction != "eps":  # the tuner is an ε-network (S4.6's noise reconstruction)
-            raise ConfigError(f"the RetrievAdapt tuner predicts ε; diffusion.prediction = "
-                              f"{schedule.config.prediction!r} is the teacher's option")
+        if (schedule.config.prediction, schedule.config.loss) != ("eps", "eps"):  # S4.6's noise reconstruction
+            raise ConfigError(f"the RetrievAdapt tuner is an ε-network trained on ε; diffusion.prediction / loss = "
+                              f"{schedule.config.prediction!r} / {schedule.config.loss!r} are the teacher's options")
         self.cfg, self.slots, self.width, self.schedule = cfg, slots, width, schedule
         self.net = TemporalUNet1D(slots * width, cond_channels, cfg)
 

@@ -196,3 +196,11 @@ def test_config_errors_show_the_value():
         TunerConfig(steps=-1)
     with pytest.raises(ConfigError, match="30"):
         EncoderConfig(width=30, heads=4)
+
+
+def test_the_tuner_refuses_the_teachers_v_options():
+    from sketch2colab.models.baselines.tuner import KeyframeTuner
+    from sketch2colab.models.diffusion import VPConfig
+    for options in ({"prediction": "v"}, {"loss": "v"}):
+        with pytest.raises(ConfigError, match="RetrievAdapt tuner"):
+            KeyframeTuner(TunerConfig(), 3, 4, 5, VPSchedule(VPConfig(**options)))

@@ -77,26 +77,37 @@ def test_ddpm_and_ddim_with_the_optimal_eps_sample_the_data_distribution():
 
 def test_v_prediction_hand_case_and_identities():
     """v = √ᾱ ε − √(1 − ᾱ) z_0; ε̂ = √(1 − ᾱ) z_τ + √ᾱ v̂ recovers ε (and ẑ_0 = z_0) from the true v."""
-    s = VPSchedule(VPConfig(prediction="v"))
+    s = VPSchedule(VPConfig(prediction="v", loss="v"))
     tau = torch.tensor([0.5])
     ab = float(s.alpha_bar(tau))  # ᾱ_0.5 = 0.0785872… (the grid value)
     z0, eps = torch.tensor([[2.0]], dtype=torch.float64), torch.tensor([[-1.0]], dtype=torch.float64)
-    v = s.prediction_target(z0, eps, tau)
+    z = s.add_noise(z0, eps, tau)
+    _, v = s.prediction_loss(z, torch.zeros_like(z), z0, eps, tau)
     assert float(v) == pytest.approx(math.sqrt(ab) * -1.0 - math.sqrt(1 - ab) * 2.0, rel=1e-12)
     gen = torch.Generator().manual_seed(3)
     z0, eps = torch.randn(5, 7, generator=gen, dtype=torch.float64), torch.randn(5, 7, generator=gen, dtype=torch.float64)
     taus = torch.tensor([1e-3, 0.2, 0.5, 0.9, 1.0])
     z = s.add_noise(z0, eps, taus)
-    eps_hat = s.eps_from_prediction(z, s.prediction_target(z0, eps, taus), taus)
+    _, v = s.prediction_loss(z, z, z0, eps, taus)
+    eps_hat = s.eps_from_prediction(z, v, taus)
     assert torch.allclose(eps_hat, eps, atol=1e-9)
     assert torch.allclose(s.predict_z0(z, eps_hat, taus), z0, atol=1e-6)
     # an error in v̂ reaches ε̂ scaled by √ᾱ (≈ 0.0064 at τ = 1), not amplified
-    err = 0.1 * torch.ones_like(z)
-    moved = s.eps_from_prediction(z, s.prediction_target(z0, eps, taus) + err, taus) - eps_hat
+    moved = s.eps_from_prediction(z, v + 0.1, taus) - eps_hat
     assert torch.allclose(moved, 0.1 * s.alpha_bar(taus).sqrt()[:, None].expand_as(z), atol=1e-12)
-    # "eps" leaves the output and the target as they are
+    # the loss pairs: v-loss on a v-network is (v̂, v); ε-loss on it compares ε̂ with ε, i.e. ᾱ ‖v̂ − v‖²
+    pred, target = s.prediction_loss(z, v + 0.1, z0, eps, taus)
+    assert torch.allclose(pred - target, torch.full_like(z, 0.1), atol=1e-12)
+    s_eps_loss = VPSchedule(VPConfig(prediction="v", loss="eps"))
+    pred, target = s_eps_loss.prediction_loss(z, v + 0.1, z0, eps, taus)
+    assert torch.equal(target, eps) and torch.allclose(pred - eps, moved, atol=1e-12)
+    # an ε-network under the v-loss: v̂ = (ε̂ − √(1 − ᾱ) z_τ) / √ᾱ, so the true ε gives the true v
+    pred, target = VPSchedule(VPConfig(loss="v")).prediction_loss(z, eps, z0, eps, taus)
+    assert torch.allclose(pred, v, atol=1e-6) and torch.allclose(target, v, atol=1e-12)
+    # "eps" / "eps" leaves the output and the target as they are
     e = VPSchedule()
-    assert torch.equal(e.eps_from_prediction(z, eps, taus), eps) and torch.equal(e.prediction_target(z0, eps, taus), eps)
+    assert torch.equal(e.eps_from_prediction(z, eps, taus), eps)
+    assert all(torch.equal(a, eps) for a in e.prediction_loss(z, eps, z0, eps, taus))
 
 
 def test_ddim_with_the_optimal_v_samples_the_data_distribution():
@@ -115,6 +126,8 @@ def test_ddim_with_the_optimal_v_samples_the_data_distribution():
 def test_bad_schedule_and_steps_are_refused():
     with pytest.raises(ConfigError, match="prediction"):
         VPConfig(prediction="x0")
+    with pytest.raises(ConfigError, match="loss"):
+        VPConfig(loss="x0")
     with pytest.raises(ConfigError, match="beta_start"):
         VPConfig(beta_start=0.1, beta_end=0.01)
     with pytest.raises(ConfigError, match="DDIM steps"):

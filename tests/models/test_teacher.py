@@ -44,11 +44,12 @@ def test_the_loss_learns_a_fixed_batch():
 
 
 def test_v_prediction_teacher_trains_on_v_and_gives_eps():
-    """diffusion.prediction = "v": the loss is the masked MSE of the network's output against
-    v = √ᾱ ε − √(1 − ᾱ) z_0, and eps() is √(1 − ᾱ) z_τ + √ᾱ v̂."""
+    """diffusion.prediction = loss = "v": the loss is the masked MSE of the network's output
+    against v = √ᾱ ε − √(1 − ᾱ) z_0, and eps() is √(1 − ᾱ) z_τ + √ᾱ v̂; with loss = "eps" the
+    same draws give the ε-MSE of that ε̂."""
     torch.manual_seed(0)
     teacher = DiffusionTeacher(DenoiserConfig(**{**SMALL, "cond_dropout": 0.0, "self_condition": 0.0}),
-                               VPConfig(prediction="v"), D_LAT, H, O, SIL, EMB)
+                               VPConfig(prediction="v", loss="v"), D_LAT, H, O, SIL, EMB)
     for p in teacher.net.parameters():  # make the zero-initialised head non-zero
         p.data.add_(0.05 * torch.randn_like(p))
     z0, mask, cond = torch.randn(2, T, H + O, D_LAT), torch.ones(2, H + O, dtype=torch.bool), make_conditions()
@@ -66,6 +67,10 @@ def test_v_prediction_teacher_trains_on_v_and_gives_eps():
     assert float(loss.detach()) == pytest.approx(float(((out - (ab.sqrt() * noise - (1 - ab).sqrt() * z0)) ** 2).mean()), rel=1e-5)
     assert set(parts) == {"v_mse", "self_conditioned"}
     assert torch.allclose(eps, (1 - ab).sqrt() * z_tau + ab.sqrt() * out, atol=1e-6)
+    teacher.schedule = VPSchedule(VPConfig(prediction="v", loss="eps"))
+    loss, parts = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(5))
+    assert float(loss.detach()) == pytest.approx(float(((eps - noise) ** 2).mean()), rel=1e-5)
+    assert set(parts) == {"eps_mse", "self_conditioned"}
 
 
 def test_samples_are_seeded_per_clip_whatever_the_batch():
