@@ -34,10 +34,13 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from sketch2colab.datasets.generated_shards import generated_clip_id  # noqa: E402
 from sketch2colab.datasets.motion_shards import load_motion_folder  # noqa: E402
+from sketch2colab.datasets.shard_folder import clip_seed  # noqa: E402
 from sketch2colab.models.metrics.physics import foot_skate_ratio  # noqa: E402
 from sketch2colab.pipelines.generators import load_generator  # noqa: E402
 from sketch2colab.pipelines.sample_stage import sample_request  # noqa: E402
+from sketch2colab.pipelines.training.stage_vqvae import mean_acceleration  # noqa: E402
 from sketch2colab.storyboard.shards import load_storyboard_folder  # noqa: E402
 
 TAUS = (0.02, 0.1, 0.3, 0.5, 0.7, 0.9, 1.0)
@@ -46,7 +49,7 @@ TAUS = (0.02, 0.1, 0.3, 0.5, 0.7, 0.9, 1.0)
 def decoded_row(name: str, motion: dict, truth: torch.Tensor, fps: torch.Tensor, z: torch.Tensor | None,
                 gt_accel: float | None) -> tuple[str, float]:
     p = motion["positions"].double()  # (B, H, N, 22, 3), m
-    accel = float((p[:, :, 2:] - 2 * p[:, :, 1:-1] + p[:, :, :-2]).norm(dim=-1).mean()) * 1000
+    accel = float(mean_acceleration(p).mean()) * 1000
     mpjpe = float((p - truth).norm(dim=-1).mean()) * 1000
     skate = float(foot_skate_ratio(p, fps).mean())
     zs = "" if z is None else f"{float(z.pow(2).mean().sqrt()):>8.3f}{float(z.abs().max()):>8.2f}"
@@ -76,9 +79,9 @@ def main() -> None:
     if not boards:
         raise SystemExit(f"no {args.split} storyboards with reference clips")
     jobs = [(sb, refs[sb.clip_id], 0) for sb in boards]
-    seeds = [args.seed * 1000 + b for b in range(len(jobs))]
+    seeds = [clip_seed(args.seed, generated_clip_id(sb.clip_id, 0)) for sb in boards]  # s2c sample's seeds
     request = sample_request(gen, jobs, seeds, "ddim", 1, args.guidance_weight)
-    batch, cond, mask = gen._prepare(request)
+    _, cond, mask = gen._prepare(request)
     with torch.no_grad():
         z0 = dec.encode(request.batch["features"].to(gen.device), mask)
     keep = mask[:, None, :, None].to(z0.dtype)
