@@ -28,6 +28,17 @@ Algorithm S1, line by line (``sample``):
     15     z^(q−1) = z^(q) − Δ ½ (drift(z^(q), t_q, π^(q)) + drift(z̃, t_{q−1}, π^(q−1)))
     17     M = D(z^(0))
 
+Where the raw energies are evaluated (``GuidanceConfig.raw_energy_at``). Algorithm S1 decodes the
+current state, M = D(z^(q)) (``"state"``, the default: the paper). ``"estimate"`` decodes the
+flow's clean estimate instead, M = D(ẑ_0) with ẑ_0 = z − t v_mix (the estimate the S12 distance
+cache already decodes), and applies u_raw = −(∂D/∂z)ᵀ ∇_M E at ẑ_0 to z, taking ∂ẑ_0/∂z ≈ I (no
+backpropagation through the network), as training-free guidance of diffusion models does
+(Chung et al. 2023, "DPS", with that Jacobian dropped). Why offer it: D of a half-noise state is not
+the motion the sampler will end at, so early in the solve the state's energies steer towards
+storyboard agreement of a motion nobody will see; the estimate's energies measure the motion
+the flow is heading to. A deviation from the paper, off by default; ``benchmarks/guidance_sweep.py``
+compares the two.
+
 Optional micro-Langevin refinement (S4.4, "3 steps, step size 10⁻³, using the teacher score";
 off by default, as for every reported number): :func:`micro_langevin` after line 16,
 z ← z + (s/2) ∇log p(z) + √s ξ with the teacher's score at the first step of its grid,
@@ -64,6 +75,7 @@ CTMCStep = Callable[[torch.Tensor, torch.Tensor, dict, torch.Tensor, float], tor
 Distances = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor | None]
 
 MOTION_KEYS = ("positions", "rotations_6d", "object_poses", "object_anchors")
+RAW_ENERGY_AT = ("state", "estimate")  # where u_raw decodes (GuidanceConfig.raw_energy_at)
 
 
 @dataclass(frozen=True)
@@ -88,6 +100,8 @@ class GuidanceConfig:
         langevin_steps, langevin_step_size: the optional micro-Langevin refinement with the
             teacher's score after the last Heun step (:func:`micro_langevin`; S4.4: 3 steps
             of 10⁻³ when on; 0 steps, the default, turns it off).
+        raw_energy_at: "state" (Algorithm S1: E_r(D(z^(q)))) or "estimate" (E_r(D(z − t v_mix)),
+            the flow's clean estimate; module docstring).
     """
 
     eta_raw: float = 0.5
@@ -101,8 +115,11 @@ class GuidanceConfig:
     w_hold: float = 1.0
     langevin_steps: int = 0
     langevin_step_size: float = 1e-3
+    raw_energy_at: str = "state"
 
     def __post_init__(self) -> None:
+        if self.raw_energy_at not in RAW_ENERGY_AT:
+            raise ConfigError(f"guidance.raw_energy_at must be one of {RAW_ENERGY_AT}, got {self.raw_energy_at!r}")
         if self.langevin_steps < 0 or not self.langevin_step_size > 0:
             raise ConfigError(f"guidance.langevin_steps must be >= 0 and langevin_step_size > 0, got "
                               f"{self.langevin_steps}, {self.langevin_step_size}")
@@ -187,8 +204,12 @@ class GuidedHeunSampler:
         self.parts, self.config = parts, config
 
     def guidance(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None,
-                 trace: SamplerTrace | None = None) -> torch.Tensor:
-        """η_raw u_raw + η_lat u_lat at z (lines 11–13), a descent direction of the energies."""
+                 trace: SamplerTrace | None = None, v: torch.Tensor | None = None) -> torch.Tensor:
+        """η_raw u_raw + η_lat u_lat at z (lines 11–13), a descent direction of the energies.
+
+        ``v``: v_mix at (z, t), needed when ``raw_energy_at = "estimate"`` (u_raw is then taken
+        at z − t v; the trace records the energy there).
+        """
         p, c = self.parts, self.config
         total = torch.zeros_like(z)
         need_raw = p.raw_energy is not None and c.eta_raw > 0
@@ -196,7 +217,12 @@ class GuidedHeunSampler:
         if not (need_raw or need_lat or trace is not None):
             return total
         if p.raw_energy is not None and (need_raw or trace is not None):
-            total = total + self._raw_field(z, t, pi, need_raw, trace)
+            at = z
+            if c.raw_energy_at == "estimate":
+                if v is None:
+                    raise ValueError('raw_energy_at = "estimate" needs v_mix at z')
+                at = z - t.view(-1, *([1] * (z.dim() - 1))).to(z) * v  # ẑ_0; ∂ẑ_0/∂z taken as I
+            total = total + self._raw_field(at, t, pi, need_raw, trace)
         if p.latent_energy is not None and (need_lat or trace is not None):
             with torch.enable_grad():
                 zg = z.detach().requires_grad_(need_lat)
@@ -233,7 +259,7 @@ class GuidedHeunSampler:
               trace: SamplerTrace | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(drift, v_mix): drift = v_mix − (η_raw u_raw + η_lat u_lat) (module docstring)."""
         v = self.parts.velocity(z, t, pi, distances)
-        return v - self.guidance(z, t, pi, trace), v
+        return v - self.guidance(z, t, pi, trace, v), v
 
     @torch.no_grad()
     def sample(self, z: torch.Tensor, steps: int,

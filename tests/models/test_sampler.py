@@ -196,3 +196,39 @@ def test_energies_are_traced_only_when_asked():
     assert trace.raw_energy == [] and trace.latent_energy == [] and calls == []  # η = 0: never evaluated
     _, _, trace = sampler.sample(torch.zeros(B, T, V, D), 4, trace_energies=True)
     assert len(trace.raw_energy) == len(trace.latent_energy) == 4 and trace.raw_energy[0].shape == (B,)
+
+
+def test_raw_energy_at_estimate_is_the_state_guidance_at_the_clean_estimate():
+    """u_raw of "estimate" at (z, t) = u_raw of "state" at ẑ_0 = z − t v, by hand (∂ẑ_0/∂z ≈ I)."""
+    torch.manual_seed(2)
+    z, v, t = torch.randn(B, T, V, D), torch.randn(B, T, V, D), torch.tensor([0.7, 0.3])
+    config = dict(eta_raw=0.5, eta_lat=0.0, max_raw_norm=1e6)
+    at_state = GuidedHeunSampler(parts(raw_energy=raw_energy), GuidanceConfig(**config))
+    at_estimate = GuidedHeunSampler(parts(raw_energy=raw_energy), GuidanceConfig(raw_energy_at="estimate", **config))
+    estimate = z - t[:, None, None, None] * v
+    expected = at_state.guidance(estimate, t, None)
+    zg = estimate.clone().requires_grad_(True)  # −η ∇E(D(ẑ_0)) written out
+    by_hand = -0.5 * torch.autograd.grad(raw_energy(decode(zg, None), t, None).sum(), zg)[0]
+    torch.testing.assert_close(at_estimate.guidance(z, t, None, v=v), expected)
+    torch.testing.assert_close(expected, by_hand)
+    with pytest.raises(ValueError, match="needs v_mix"):
+        at_estimate.guidance(z, t, None)
+    with pytest.raises(ConfigError, match="raw_energy_at"):
+        GuidanceConfig(raw_energy_at="noise")
+
+
+def test_raw_energy_at_estimate_lowers_the_energy_of_the_next_clean_estimate():
+    """One guided Heun step lowers E(D(ẑ_0)) at the state it reaches, against the unguided step."""
+    torch.manual_seed(3)
+    z = torch.randn(B, T, V, D)
+    velocity = parts().velocity  # v = z / 2: ẑ_0(z, t) = (1 − t / 2) z
+    unguided = GuidedHeunSampler(parts(), GuidanceConfig(eta_raw=0.0, eta_lat=0.0))
+    guided = GuidedHeunSampler(parts(raw_energy=raw_energy),
+                               GuidanceConfig(eta_raw=0.5, eta_lat=0.0, raw_energy_at="estimate"))
+    t_next = torch.full((B,), 0.9)
+
+    def estimate_energy(state):
+        return raw_energy(decode(state - t_next[:, None, None, None] * velocity(state, t_next, None, None), None),
+                          t_next, None)
+
+    assert bool((estimate_energy(one_step(guided, z)) < estimate_energy(one_step(unguided, z))).all())
