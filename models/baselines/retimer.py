@@ -8,6 +8,10 @@ re-timing").
     x'(n) = x(m(n)) by linear interpolation; velocities scaled by dm/dn (a clip played k times
             slower has 1/k of the speed)
 
+Before re-timing the retrieved clip is placed rigidly: turned about the vertical so its trajectory
+joints best match the proxy's on the floor plane (:func:`floor_yaw`, 2D Kabsch), then moved so
+its mean pelvis is the proxy's (the floor stays at y = 0).
+
 DTW comes from ``dtaidistance`` (maintained, C implementation, multivariate series through
 ``dtw_ndim``), run per clip on the CPU: N = 120 frames cost well under a millisecond.
 """
@@ -18,7 +22,7 @@ import numpy as np
 import torch
 from dtaidistance import dtw_ndim
 
-from sketch2colab.models.features import HUMAN_VEL, rotate_translate
+from sketch2colab.models.features import HUMAN_VEL
 
 
 def dtw_source_index(source: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -60,7 +64,33 @@ def resample_frames(raw: torch.Tensor, index: torch.Tensor, max_humans: int) -> 
     return torch.cat([hum, out[max_humans:]], 0)
 
 
-def shift_to(raw: torch.Tensor, offset: torch.Tensor, max_humans: int) -> torch.Tensor:
-    """Raw slot features (B, V, N, D) moved by ``offset`` (B, 3) metres in x and z (floor kept)."""
-    return rotate_translate(raw, torch.zeros(raw.shape[0], dtype=raw.dtype, device=raw.device), offset, max_humans)
+def turn_about_y(points: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Points (B, ..., 3) turned by ``yaw`` (B,) about +Y through the origin, as ``rotate_translate`` turns
+    features: (x, y, z) -> (c x + s z, y, c z − s x)."""
+    shape = (-1,) + (1,) * (points.dim() - 2)
+    c, s = torch.cos(yaw).view(shape), torch.sin(yaw).view(shape)
+    x, y, z = points.unbind(-1)
+    return torch.stack([c * x + s * z, y, c * z - s * x], -1)
+
+
+def floor_yaw(source: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """The turn about +Y (radians, ``turn_about_y``'s convention) that best maps ``source`` onto ``target``.
+
+    The 2D Kabsch solution on the floor plane: with centred (x, z) coordinates written as complex
+    numbers p, q, the rotation e^{iφ} minimising Σ w |e^{iφ} p − q|² has φ = arg Σ w p̄ q, and
+    ``turn_about_y`` by yaw multiplies by e^{−i yaw}, so yaw = −φ.
+
+    Args:
+        source, target: (B, M, 3) corresponding points (metres); weight: (B, M) >= 0.
+
+    Returns:
+        (B,) yaw; 0 where the points carry no direction (all weights 0 or all points coincide).
+    """
+    w = weight.to(source.dtype)
+    total = w.sum(1, keepdim=True).clamp_min(1e-12)
+    p = source[..., [0, 2]] - ((source[..., [0, 2]] * w[..., None]).sum(1, keepdim=True) / total[..., None])
+    q = target[..., [0, 2]] - ((target[..., [0, 2]] * w[..., None]).sum(1, keepdim=True) / total[..., None])
+    dot = (w * (p * q).sum(-1)).sum(1)
+    cross = (w * (p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0])).sum(1)
+    return -torch.atan2(cross, dot)
 

@@ -4,8 +4,9 @@ Sampling one storyboard (its lifted conditions C: K̂_3D, T̂_3D):
 
 1. proxy motion from C (``retrieval.proxy_motion``) -> descriptor q (1280-d, unit);
 2. cosine nearest neighbour among the index of training clips with the same entities;
-3. the retrieved clip moved in x, z so its mean pelvis matches the proxy's, then re-timed to the
-   proxy by DTW on the trajectory joints (``retimer.py``);
+3. the retrieved clip turned about the vertical to the proxy's heading (2D Kabsch on the trajectory
+   joints) and moved in x, z so its mean pelvis matches the proxy's, then re-timed to the proxy by
+   DTW on the trajectory joints (``retimer.py``);
 4. around each keyframe a W-frame window refined by the tuner (``steps`` DDIM steps from τ_s),
    windows blended with Hann overlap weights (``tuner.py``);
 5. the velocity MLP's global reweighting of each human's horizontal root displacement.
@@ -25,7 +26,7 @@ from torch import nn
 
 from sketch2colab.datasets.skeleton import PELVIS, TRAJECTORY_JOINTS
 from sketch2colab.models.baselines.interaction import soft_contact_loss, soft_penetration_loss
-from sketch2colab.models.baselines.retimer import dtw_source_index, resample_frames, shift_to
+from sketch2colab.models.baselines.retimer import dtw_source_index, floor_yaw, resample_frames, turn_about_y
 from sketch2colab.models.baselines.retrieval import (EncoderConfig, MotionDescriptorEncoder, frame_inputs,
                                                      proxy_motion, retrieve)
 from sketch2colab.models.baselines.tuner import (KeyframeTuner, TunerConfig, VelocityReweighter,
@@ -33,7 +34,7 @@ from sketch2colab.models.baselines.tuner import (KeyframeTuner, TunerConfig, Vel
                                                  take_windows, window_conditions, window_starts)
 from sketch2colab.models.denoiser import Conditions
 from sketch2colab.models.diffusion import VPConfig, VPSchedule
-from sketch2colab.models.features import unpack_motion, unpack_positions
+from sketch2colab.models.features import rotate_translate, unpack_motion, unpack_positions
 from sketch2colab.models.teacher import TAU_MIN, masked_mse
 
 
@@ -167,16 +168,21 @@ class RetrievalAdapt(nn.Module):
 
     def align(self, features: torch.Tensor, mask: torch.Tensor, cond: Conditions, mean: torch.Tensor,
               std: torch.Tensor) -> torch.Tensor:
-        """Step 3: retrieved clips (B, V, N, D) moved onto the proxy's mean pelvis and DTW re-timed to it."""
+        """Step 3: retrieved clips (B, V, N, D) turned to the proxy's heading, moved onto its mean pelvis
+        and DTW re-timed to it."""
         h, n = self.max_humans, features.shape[2]
         proxy = proxy_motion(cond, n)  # (B, H, N, 22, 3)
         raw = features * std[:, None] + mean[:, None]
         positions, _ = unpack_positions(features, mean, std, h)
         humans = mask[:, :h, None, None].to(raw.dtype)
         centre = lambda p: (p[:, :, :, PELVIS] * humans).sum((1, 2)) / (humans.sum((1, 2)) * n).clamp_min(1.0)  # noqa: E731
-        raw = shift_to(raw, centre(proxy) - centre(positions), h)
         joints = list(TRAJECTORY_JOINTS)
-        moved = positions + (centre(proxy) - centre(positions))[:, None, None, None]
+        weight = humans.expand(-1, -1, n, len(joints)).flatten(1)  # (B, H·N·J) present humans
+        yaw = floor_yaw(positions[:, :, :, joints].flatten(1, 3), proxy[:, :, :, joints].flatten(1, 3), weight)
+        turned = turn_about_y(positions, yaw)
+        offset = centre(proxy) - centre(turned)
+        raw = rotate_translate(raw, yaw, offset, h)  # turned about +Y through the origin, then moved
+        moved = turned + (offset * offset.new_tensor([1.0, 0.0, 1.0]))[:, None, None, None]
         series = lambda p: (p[:, :, :, joints] * humans[..., None]).permute(0, 2, 1, 3, 4).flatten(2)  # noqa: E731
         out = []
         for b in range(features.shape[0]):  # DTW per clip (C code, < 1 ms each)

@@ -3,6 +3,7 @@ overlap blend and the velocity reweighting, on hand cases."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -12,13 +13,13 @@ import torch
 from generation_factories import make_conditions
 from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.datasets.skeleton import PELVIS, TRAJECTORY_JOINTS
-from sketch2colab.models.baselines.retimer import dtw_source_index, resample_frames
+from sketch2colab.models.baselines.retimer import dtw_source_index, floor_yaw, resample_frames, turn_about_y
 from sketch2colab.models.baselines.retrieval import EncoderConfig, MotionDescriptorEncoder, proxy_motion, retrieve
 from sketch2colab.models.baselines.retrieval_adapt import MotionIndex, RetrievalAdapt, RetrievalAdaptConfig
 from sketch2colab.models.baselines.tuner import (TunerConfig, apply_velocity_scale, blend_windows, hann_weights,
                                                  take_windows)
 from sketch2colab.models.diffusion import VPSchedule, ddim_sample
-from sketch2colab.models.features import FEATURE_WIDTH, HUMAN_ROOT, HUMAN_VEL
+from sketch2colab.models.features import FEATURE_WIDTH, HUMAN_ROOT, HUMAN_VEL, rotate_translate
 
 H, O, N = 2, 1, 120
 SMALL = RetrievalAdaptConfig(encoder=EncoderConfig(width=32, layers=1, heads=2),
@@ -204,3 +205,30 @@ def test_the_tuner_refuses_the_teachers_v_options():
     for options in ({"prediction": "v"}, {"loss": "v"}):
         with pytest.raises(ConfigError, match="RetrievAdapt tuner"):
             KeyframeTuner(TunerConfig(), 3, 4, 5, VPSchedule(VPConfig(**options)))
+
+
+def test_floor_yaw_hand_case_and_recovers_a_known_turn():
+    # (1, 0, 0) onto (0, 0, 1): turn_about_y maps x = 1 to (cos y, 0, −sin y), so yaw = −π/2
+    yaw = floor_yaw(torch.tensor([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]]), torch.tensor([[[0.0, 5.0, 1.0],
+                                                                                       [0.0, 5.0, -1.0]]]),
+                    torch.ones(1, 2))
+    torch.testing.assert_close(yaw, torch.tensor([-math.pi / 2]))
+    torch.testing.assert_close(turn_about_y(torch.tensor([[1.0, 2.0, 0.0]]), yaw), torch.tensor([[0.0, 2.0, 1.0]]),
+                               atol=1e-6, rtol=0)
+    g = torch.Generator().manual_seed(4)
+    points, turn = torch.randn(3, 40, 3, generator=g), torch.tensor([0.3, -2.0, 2.9])
+    target = turn_about_y(points, turn) + torch.tensor([0.5, 0.0, -1.0])  # turned, then shifted
+    weight = torch.ones(3, 40)
+    weight[:, 30:] = 0.0  # left-out points must not count: scramble them in the target
+    target[:, 30:] = 10 * torch.randn(3, 10, 3, generator=g)
+    torch.testing.assert_close(floor_yaw(points, target, weight), turn, atol=1e-5, rtol=0)
+
+
+def test_alignment_does_not_depend_on_where_the_retrieved_clip_stood():
+    """The retrieved clip is placed rigidly on the proxy (heading and mean pelvis), so turning and
+    moving it first changes nothing (the old placement only moved it, keeping its heading)."""
+    model = RetrievalAdapt(SMALL, H, O, FEATURE_WIDTH).eval()
+    feats, mask, cond = _features(2, seed=5), torch.ones(2, H + O, dtype=torch.bool), make_conditions()
+    elsewhere = rotate_translate(feats, torch.tensor([1.2, -2.5]), torch.tensor([[3.0, 0.0, -2.0], [-1.0, 0.0, 4.0]]), H)
+    placed, placed_elsewhere = model.align(feats, mask, cond, *_stats()), model.align(elsewhere, mask, cond, *_stats())
+    torch.testing.assert_close(placed_elsewhere, placed, atol=2e-4, rtol=0)
