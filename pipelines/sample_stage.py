@@ -127,6 +127,8 @@ def _check_resumable(out_dir: Path, info: FolderInfo) -> None:
     old = read_info(out_dir, KIND)
     if "sample" in old.config:  # folders sampled before the protocol settings existed: Average, seed 0
         old.config["sample"] = {"protocol": "average", "protocol_seed": 0, **old.config["sample"]}
+    if isinstance(old.config.get("guidance"), dict):  # before raw_energy_at existed: Algorithm S1's state
+        old.config["guidance"] = {"raw_energy_at": "state", **old.config["guidance"]}
     if old.config != info.config or old.input_fingerprints != info.input_fingerprints:
         raise InputFormatError(f"{out_dir}: was sampled with other settings, checkpoint or storyboards; "
                                f"choose another --out or delete it to start over")

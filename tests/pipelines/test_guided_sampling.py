@@ -91,6 +91,18 @@ def test_chain_trains_and_samples_with_ctmc_and_surrogate(runs, capsys):
     assert "kind:     generated" in capsys.readouterr().out
 
 
+def test_a_folder_sampled_before_raw_energy_at_resumes_as_the_state_reading(runs, capsys):
+    out = runs["root"] / "gen-old-guidance"
+    assert _sample(runs, out) == 0
+    info_path = out / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    assert info["config"]["guidance"].pop("raw_energy_at") == "state"  # as the code before it wrote it
+    info_path.write_text(json.dumps(info))
+    capsys.readouterr()
+    assert _sample(runs, out) == 0 and "0 shards written" in capsys.readouterr().out
+    assert _sample(runs, out, "--set", "guidance.raw_energy_at=estimate") == 2  # another reading: refused
+
+
 def test_ablation_switches_are_recorded_and_change_the_motion(runs):
     assert _sample(runs, runs["root"] / "gen") == 0  # the full sampler (resumed when already written)
     first = next(load_motion_folder(runs["root"] / "gen"))
