@@ -8,7 +8,10 @@ small 1D temporal U-Net ε_ψ(x_τ, τ | c), conditioned per frame on the local 
 keyframe's K̂_3D, pelvis + pelvis-relative joints, with a Gaussian gate around its frame), the
 trajectories (every slot's path point and active flag at the frame) and the contact flags of the
 clip being refined. It is trained like a diffusion model on ground-truth windows (VP schedule of
-``models/diffusion.py``, ε-prediction) plus the soft contact and penetration penalties of
+``models/diffusion.py``, the ε-MSE; the network outputs ε̂ itself or, with the schedule's
+``prediction = "v"``, v̂ with ε̂ = √(1 − ᾱ) x_τ + √ᾱ v̂ — needed when the U-Net is narrower than the
+V × D motion channels, which cannot carry the i.i.d. noise an ε-output must copy at large τ) plus
+the soft contact and penetration penalties of
 ``interaction.py`` on its clean estimate (weighted by ᾱ_τ, as for Sketch2Anim-INT). With
 0 steps nothing is noised or changed.
 
@@ -210,9 +213,9 @@ class KeyframeTuner(nn.Module):
 
     def __init__(self, cfg: TunerConfig, slots: int, width: int, cond_channels: int, schedule: VPSchedule) -> None:
         super().__init__()
-        if (schedule.config.prediction, schedule.config.loss) != ("eps", "eps"):  # S4.6's noise reconstruction
-            raise ConfigError(f"the RetrievAdapt tuner is an ε-network trained on ε; diffusion.prediction / loss = "
-                              f"{schedule.config.prediction!r} / {schedule.config.loss!r} are the teacher's options")
+        if schedule.config.loss != "eps":  # S4.6's noise reconstruction
+            raise ConfigError(f"the RetrievAdapt tuner is trained on ε (S4.6's noise reconstruction); "
+                              f"diffusion.loss = {schedule.config.loss!r} is a teacher option")
         self.cfg, self.slots, self.width, self.schedule = cfg, slots, width, schedule
         self.net = TemporalUNet1D(slots * width, cond_channels, cfg)
 
@@ -221,6 +224,7 @@ class KeyframeTuner(nn.Module):
         b, v, w, d = x.shape
         flat = x.permute(0, 1, 3, 2).reshape(b, v * d, w)  # (B, V·D, W)
         out = self.net(flat, tau, cond).reshape(b, v, d, w).permute(0, 1, 3, 2)
+        out = self.schedule.eps_from_prediction(x, out, tau).to(out.dtype)  # v: ε̂ = √(1 − ᾱ) x + √ᾱ v̂
         return out * mask[:, :, None, None].to(out.dtype)
 
     @torch.no_grad()

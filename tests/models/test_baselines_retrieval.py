@@ -199,12 +199,27 @@ def test_config_errors_show_the_value():
         EncoderConfig(width=30, heads=4)
 
 
-def test_the_tuner_refuses_the_teachers_v_options():
+def test_the_tuner_refuses_the_v_loss():
     from sketch2colab.models.baselines.tuner import KeyframeTuner
     from sketch2colab.models.diffusion import VPConfig
-    for options in ({"prediction": "v"}, {"loss": "v"}):
+    for options in ({"loss": "v"}, {"prediction": "v", "loss": "v"}):
         with pytest.raises(ConfigError, match="RetrievAdapt tuner"):
             KeyframeTuner(TunerConfig(), 3, 4, 5, VPSchedule(VPConfig(**options)))
+
+
+def test_a_v_parameterised_tuner_gives_eps_by_the_identity():
+    """prediction = "v": ε̂ = √(1 − ᾱ_τ) x_τ + √ᾱ_τ v̂ (hand case with v̂ = 0 and v̂ = 1), masked slots 0."""
+    from sketch2colab.models.baselines.tuner import KeyframeTuner
+    from sketch2colab.models.diffusion import VPConfig
+    schedule = VPSchedule(VPConfig(prediction="v"))
+    tuner = KeyframeTuner(TunerConfig(widths=(8,), window=4), 2, 3, 5, schedule)
+    x, tau, cond = torch.randn(2, 2, 4, 3), torch.tensor([0.9, 0.2]), torch.zeros(2, 5, 4)
+    mask = torch.tensor([[True, True], [True, False]])
+    ab = schedule.alpha_bar(tau)[:, None, None, None]
+    for value in (0.0, 1.0):
+        tuner.net.forward = lambda flat, t, c, value=value: torch.full_like(flat, value)  # v̂ = value
+        expected = (((1 - ab).sqrt() * x + ab.sqrt() * value) * mask[:, :, None, None]).float()
+        torch.testing.assert_close(tuner.eps(x, tau, cond, mask), expected)
 
 
 def test_floor_yaw_hand_case_and_recovers_a_known_turn():
