@@ -41,45 +41,60 @@ def overrides(setting: str) -> tuple[str, ...]:
     return () if setting == "default" else tuple(s.strip() for s in setting.split(",") if s.strip())
 
 
-def score(generator, boards, refs, objects, split: str, seed: int, sampler: str, steps: int) -> tuple[dict, float]:
-    """Mean metrics of one generator on the storyboards, and its sampling seconds per clip."""
+def split_arguments(p: argparse.ArgumentParser, run: str) -> None:
+    """The options naming a run and the clips it is scored on (shared with ``retrieval_tuner.py``)."""
+    p.add_argument("--run", required=True, help=run)
+    p.add_argument("--storyboard", required=True, help="its storyboard folder")
+    p.add_argument("--motion", required=True, help="the motion folder the storyboards were made from")
+    p.add_argument("--split", default="val")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def load_split(args: argparse.Namespace) -> tuple[dict, list, dict]:
+    """(reference clips by id, the split's storyboards that have one, the object table)."""
+    refs = {c.clip_id: c for c in load_motion_folder(Path(args.motion), args.split)}
+    boards = [sb for sb in load_storyboard_folder(Path(args.storyboard), args.split) if sb.clip_id in refs]
+    if not boards:
+        raise SystemExit(f"no storyboards of the {args.split} split have a reference clip in {args.motion}")
+    return refs, boards, load_motion_objects(Path(args.motion))
+
+
+def score(generator, boards, refs, objects, split: str, seed: int, sampler: str,
+          steps: int) -> tuple[list[dict], float]:
+    """Per-clip metrics of one generator on the storyboards (own storyboards, ``s2c sample``'s seeds),
+    and its sampling seconds per clip."""
     config = SampleConfig(split=split, seed=seed, batch_size=len(boards))
     began = time.perf_counter()
     clips, _ = sample_storyboards(generator, [(sb, refs[sb.clip_id], 0) for sb in boards], config, sampler, steps,
                                   objects=objects)
     seconds = (time.perf_counter() - began) / len(boards)
-    return mean_metrics([clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(clips, boards)]), seconds
+    return [clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(clips, boards)], seconds
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", required=True, help="a finished student run")
-    p.add_argument("--storyboard", required=True, help="its storyboard folder")
-    p.add_argument("--motion", required=True, help="the motion folder the storyboards were made from")
-    p.add_argument("--split", default="val")
-    p.add_argument("--seed", type=int, default=0)
+    split_arguments(p, "a finished student run")
     p.add_argument("--teacher", default=None, help="a teacher run to sample on the same clips (the baseline of §4)")
     p.add_argument("--teacher-sampler", default="ddpm", help="ddpm | ddim, optionally :STEPS (default ddpm)")
     p.add_argument("--settings", nargs="+", default=list(DEFAULT_SETTINGS))
     args = p.parse_args()
 
-    refs = {c.clip_id: c for c in load_motion_folder(Path(args.motion), args.split)}
-    boards = [sb for sb in load_storyboard_folder(Path(args.storyboard), args.split) if sb.clip_id in refs]
-    if not boards:
-        raise SystemExit(f"no storyboards of the {args.split} split have a reference clip in {args.motion}")
-    objects = load_motion_objects(Path(args.motion))
+    refs, boards, objects = load_split(args)
     rows: dict[str, tuple[dict, float]] = {}
     if args.teacher:
         teacher = load_generator(args.teacher)
         name, _, count = args.teacher_sampler.partition(":")
         steps = int(count) if count else teacher.default_steps[name]
-        rows[f"teacher {name}-{steps}"] = score(teacher, boards, refs, objects, args.split, args.seed, name, steps)
+        per_clip, seconds = score(teacher, boards, refs, objects, args.split, args.seed, name, steps)
+        rows[f"teacher {name}-{steps}"] = mean_metrics(per_clip), seconds
         print(f"teacher {name}-{steps}: {rows[f'teacher {name}-{steps}'][1]:.1f} s/clip", flush=True)
     for setting in [UNGUIDED] + [s for s in args.settings if s != UNGUIDED]:
         student = load_generator(args.run, overrides=overrides(setting))
         sampler = student.samplers[0]
         label = "unguided" if setting == UNGUIDED else setting
-        rows[label] = score(student, boards, refs, objects, args.split, args.seed, sampler, student.default_steps[sampler])
+        per_clip, seconds = score(student, boards, refs, objects, args.split, args.seed, sampler,
+                                  student.default_steps[sampler])
+        rows[label] = mean_metrics(per_clip), seconds
         print(f"{label}: {rows[label][1]:.1f} s/clip", flush=True)
 
     base = rows["unguided"][0]

@@ -19,49 +19,39 @@ Usage: ``OMP_NUM_THREADS=1 python benchmarks/retrieval_tuner.py --run RUN --stor
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
 from pathlib import Path
 
-from sketch2colab.datasets.motion_shards import load_motion_folder, load_motion_objects
-from sketch2colab.pipelines.evaluation.clip_metrics import clip_metrics, mean_metrics
+from sketch2colab.pipelines.evaluation.clip_metrics import mean_metrics
 from sketch2colab.pipelines.generators import load_generator
-from sketch2colab.pipelines.sample_stage import SampleConfig, sample_storyboards
-from sketch2colab.storyboard.shards import load_storyboard_folder
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from guidance_sweep import load_split, score, split_arguments  # noqa: E402
 
 SHOWN = ("key_2d", "traj_2d", "key_3d", "traj_3d", "foot_skate", "anchor_err")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", required=True, help="a finished retrieval-adapt run")
-    p.add_argument("--storyboard", required=True, help="its storyboard folder")
-    p.add_argument("--motion", required=True, help="the motion folder the storyboards were made from")
-    p.add_argument("--split", default="val")
-    p.add_argument("--seed", type=int, default=0)
+    split_arguments(p, "a finished retrieval-adapt run")
     p.add_argument("--steps", type=int, default=5, help="tuner DDIM steps (default 5, the configs')")
     p.add_argument("--strengths", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.3, 0.5])
     args = p.parse_args()
 
-    refs = {c.clip_id: c for c in load_motion_folder(Path(args.motion), args.split)}
-    boards = [sb for sb in load_storyboard_folder(Path(args.storyboard), args.split) if sb.clip_id in refs]
-    if not boards:
-        raise SystemExit(f"no storyboards of the {args.split} split have a reference clip in {args.motion}")
-    objects = load_motion_objects(Path(args.motion))
+    refs, boards, objects = load_split(args)
     generator = load_generator(args.run)
     if generator.kind != "retrieval-adapt":
         raise SystemExit(f"{args.run} is a {generator.kind} run; pass a retrieval-adapt run")
     tuner = generator.model.tuner
     trained = tuner.cfg
-    config = SampleConfig(split=args.split, seed=args.seed, batch_size=len(boards))
-    jobs = [(sb, refs[sb.clip_id], 0) for sb in boards]
     print(f"{args.run}: {len(boards)} {args.split} clips; trained strength {trained.strength}, "
           f"prediction {tuner.schedule.config.prediction}")
     print(f"{'row':34}" + "".join(f"{m:>11}" for m in SHOWN) + "  max key_2d")
     for label, strength, steps in [("0 steps (retrieval alone)", trained.strength, 0)] + [
             (f"strength {s:g}, {args.steps} steps", s, args.steps) for s in args.strengths]:
         tuner.cfg = replace(trained, strength=strength)
-        clips, _ = sample_storyboards(generator, jobs, config, generator.samplers[0], steps, objects=objects)
-        rows = [clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(clips, boards)]
+        rows, _ = score(generator, boards, refs, objects, args.split, args.seed, generator.samplers[0], steps)
         m = mean_metrics(rows)
         print(f"{label:34}" + "".join(f"{m[k]:>11.4f}" for k in SHOWN) + f"  {max(r['key_2d'] for r in rows):10.4g}",
               flush=True)
