@@ -81,13 +81,15 @@ def main() -> None:
 
     refs, boards, objects = load_split(args)
     rows: dict[str, tuple[dict, float]] = {}
+    teacher_row = None
     if args.teacher:
         teacher = load_generator(args.teacher)
         name, _, count = args.teacher_sampler.partition(":")
         steps = int(count) if count else teacher.default_steps[name]
         per_clip, seconds = score(teacher, boards, refs, objects, args.split, args.seed, name, steps)
-        rows[f"teacher {name}-{steps}"] = mean_metrics(per_clip), seconds
-        print(f"teacher {name}-{steps}: {rows[f'teacher {name}-{steps}'][1]:.1f} s/clip", flush=True)
+        teacher_row = mean_metrics(per_clip)
+        rows[f"teacher {name}-{steps}"] = teacher_row, seconds
+        print(f"teacher {name}-{steps}: {seconds:.1f} s/clip", flush=True)
     for setting in [UNGUIDED] + [s for s in args.settings if s != UNGUIDED]:
         student = load_generator(args.run, overrides=overrides(setting))
         sampler = student.samplers[0]
@@ -95,10 +97,9 @@ def main() -> None:
         per_clip, seconds = score(student, boards, refs, objects, args.split, args.seed, sampler,
                                   student.default_steps[sampler])
         rows[label] = mean_metrics(per_clip), seconds
-        print(f"{label}: {rows[label][1]:.1f} s/clip", flush=True)
+        print(f"{label}: {seconds:.1f} s/clip", flush=True)
 
     base = rows["unguided"][0]
-    teacher_row = next((m for n, (m, _) in rows.items() if n.startswith("teacher")), None)
     print(f"\n{args.run}: {len(boards)} {args.split} clips, own storyboards, seed {args.seed}")
     header = "".join(f"{m:>11}" for m in SHOWN) + "  key/ung  trj/ung" + ("  key/tch  trj/tch" if teacher_row else "")
     print(f"{'setting':52}{header}   s/clip")

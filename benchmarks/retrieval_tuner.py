@@ -27,9 +27,7 @@ from sketch2colab.pipelines.evaluation.clip_metrics import mean_metrics
 from sketch2colab.pipelines.generators import load_generator
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from guidance_sweep import load_split, score, split_arguments  # noqa: E402
-
-SHOWN = ("key_2d", "traj_2d", "key_3d", "traj_3d", "foot_skate", "anchor_err")
+from guidance_sweep import SHOWN, load_split, score, split_arguments  # noqa: E402
 
 
 def main() -> None:
@@ -55,7 +53,6 @@ def main() -> None:
         m = mean_metrics(rows)
         print(f"{label:34}" + "".join(f"{m[k]:>11.4f}" for k in SHOWN) + f"  {max(r['key_2d'] for r in rows):10.4g}",
               flush=True)
-    tuner.cfg = trained
 
 
 if __name__ == "__main__":

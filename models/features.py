@@ -230,6 +230,15 @@ def normalize(features: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
     return out * mask[..., None, None].to(out.dtype)
 
 
+def turn_about_y(x: torch.Tensor, yaw: torch.Tensor, axis: int = -1) -> torch.Tensor:
+    """Each 3-vector along ``axis`` of x (B, ..., 3, ...) turned by R_y(yaw) about +Y through the
+    origin: (x, y, z) -> (c x + s z, y, c z − s x), c, s = cos, sin of ``yaw`` (B,)."""
+    x0, x1, x2 = x.unbind(axis)
+    shape = (-1,) + (1,) * (x0.ndim - 1)
+    c, s = torch.cos(yaw).reshape(shape), torch.sin(yaw).reshape(shape)
+    return torch.stack([c * x0 + s * x2, x1, c * x2 - s * x0], axis)
+
+
 def rotate_translate(features: torch.Tensor, yaw: torch.Tensor, shift: torch.Tensor,
                      max_humans: int) -> torch.Tensor:
     """Move raw slot features rigidly: rotate by ``yaw`` about +Y through the origin, then shift.
@@ -244,15 +253,11 @@ def rotate_translate(features: torch.Tensor, yaw: torch.Tensor, shift: torch.Ten
         max_humans: number of human slots.
     """
     zero = torch.zeros_like(yaw)
-    c, s = torch.cos(yaw)[:, None, None, None], torch.sin(yaw)[:, None, None, None]  # (B, 1, 1, 1)
     shift = shift * torch.tensor([1.0, 0.0, 1.0], dtype=shift.dtype, device=shift.device)
     move = shift[:, None, None, :]  # (B, 1, 1, 3)
 
     def turn(x: torch.Tensor, axis: int = -1) -> torch.Tensor:
-        """Each 3-vector along ``axis`` of (B, S, N, ..., 3, ...) turned by R_y(yaw): (c x + s z, y, c z - s x)."""
-        x0, x1, x2 = x.unbind(axis)
-        cb, sb = (t.reshape(t.shape + (1,) * (x0.ndim - 4)) for t in (c, s))
-        return torch.stack([cb * x0 + sb * x2, x1, cb * x2 - sb * x0], axis)
+        return turn_about_y(x, yaw, axis)
 
     def turn_flat(x: torch.Tensor) -> torch.Tensor:  # (B, S, N, M*3) -> same
         return turn(x.reshape(*x.shape[:3], -1, 3)).reshape(x.shape)

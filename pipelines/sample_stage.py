@@ -44,6 +44,10 @@ from sketch2colab.storyboard.shards import KIND as STORYBOARD_KIND, read_storybo
 from sketch2colab.storyboard.types import Storyboard
 
 PROTOCOLS = ("average", "cross")  # Supp. S4.5; models/metrics/protocols.py
+# Settings recorded in info.json after folders were first sampled, with the value that reproduces
+# what the code before them did: such a folder resumes as if it had recorded them.
+ADDED_SETTINGS = {"sample": {"protocol": "average", "protocol_seed": 0},  # Average, seed 0
+                  "guidance": {"raw_energy_at": "state"}}  # Algorithm S1's reading
 
 
 @dataclass(frozen=True)
@@ -125,10 +129,9 @@ def _check_resumable(out_dir: Path, info: FolderInfo) -> None:
             raise InputFormatError(f"{out_dir}: holds shards but no {INFO_PATH}; choose another --out")
         return
     old = read_info(out_dir, KIND)
-    if "sample" in old.config:  # folders sampled before the protocol settings existed: Average, seed 0
-        old.config["sample"] = {"protocol": "average", "protocol_seed": 0, **old.config["sample"]}
-    if isinstance(old.config.get("guidance"), dict):  # before raw_energy_at existed: Algorithm S1's state
-        old.config["guidance"] = {"raw_energy_at": "state", **old.config["guidance"]}
+    for table, added in ADDED_SETTINGS.items():  # folders sampled before these settings existed
+        if isinstance(old.config.get(table), dict):
+            old.config[table] = {**added, **old.config[table]}
     if old.config != info.config or old.input_fingerprints != info.input_fingerprints:
         raise InputFormatError(f"{out_dir}: was sampled with other settings, checkpoint or storyboards; "
                                f"choose another --out or delete it to start over")

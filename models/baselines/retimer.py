@@ -64,17 +64,9 @@ def resample_frames(raw: torch.Tensor, index: torch.Tensor, max_humans: int) -> 
     return torch.cat([hum, out[max_humans:]], 0)
 
 
-def turn_about_y(points: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    """Points (B, ..., 3) turned by ``yaw`` (B,) about +Y through the origin, as ``rotate_translate`` turns
-    features: (x, y, z) -> (c x + s z, y, c z − s x)."""
-    shape = (-1,) + (1,) * (points.dim() - 2)
-    c, s = torch.cos(yaw).view(shape), torch.sin(yaw).view(shape)
-    x, y, z = points.unbind(-1)
-    return torch.stack([c * x + s * z, y, c * z - s * x], -1)
-
-
 def floor_yaw(source: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """The turn about +Y (radians, ``turn_about_y``'s convention) that best maps ``source`` onto ``target``.
+    """The turn about +Y that best maps ``source`` onto ``target`` (radians, in the convention of
+    ``models.features.turn_about_y`` and ``rotate_translate``).
 
     The 2D Kabsch solution on the floor plane: with centred (x, z) coordinates written as complex
     numbers p, q, the rotation e^{iφ} minimising Σ w |e^{iφ} p − q|² has φ = arg Σ w p̄ q, and

@@ -26,7 +26,7 @@ from torch import nn
 
 from sketch2colab.datasets.skeleton import PELVIS, TRAJECTORY_JOINTS
 from sketch2colab.models.baselines.interaction import soft_contact_loss, soft_penetration_loss
-from sketch2colab.models.baselines.retimer import dtw_source_index, floor_yaw, resample_frames, turn_about_y
+from sketch2colab.models.baselines.retimer import dtw_source_index, floor_yaw, resample_frames
 from sketch2colab.models.baselines.retrieval import (EncoderConfig, MotionDescriptorEncoder, frame_inputs,
                                                      proxy_motion, retrieve)
 from sketch2colab.models.baselines.tuner import (KeyframeTuner, TunerConfig, VelocityReweighter,
@@ -34,7 +34,7 @@ from sketch2colab.models.baselines.tuner import (KeyframeTuner, TunerConfig, Vel
                                                  take_windows, window_conditions, window_starts)
 from sketch2colab.models.denoiser import Conditions
 from sketch2colab.models.diffusion import VPConfig, VPSchedule
-from sketch2colab.models.features import rotate_translate, unpack_motion, unpack_positions
+from sketch2colab.models.features import rotate_translate, turn_about_y, unpack_motion, unpack_positions
 from sketch2colab.models.teacher import TAU_MIN, masked_mse
 
 
@@ -180,9 +180,9 @@ class RetrievalAdapt(nn.Module):
         weight = humans.expand(-1, -1, n, len(joints)).flatten(1)  # (B, H·N·J) present humans
         yaw = floor_yaw(positions[:, :, :, joints].flatten(1, 3), proxy[:, :, :, joints].flatten(1, 3), weight)
         turned = turn_about_y(positions, yaw)
-        offset = centre(proxy) - centre(turned)
+        offset = (centre(proxy) - centre(turned)) * positions.new_tensor([1.0, 0.0, 1.0])  # the floor stays
         raw = rotate_translate(raw, yaw, offset, h)  # turned about +Y through the origin, then moved
-        moved = turned + (offset * offset.new_tensor([1.0, 0.0, 1.0]))[:, None, None, None]
+        moved = turned + offset[:, None, None, None]
         series = lambda p: (p[:, :, :, joints] * humans[..., None]).permute(0, 2, 1, 3, 4).flatten(2)  # noqa: E731
         out = []
         for b in range(features.shape[0]):  # DTW per clip (C code, < 1 ms each)

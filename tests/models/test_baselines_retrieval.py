@@ -13,13 +13,13 @@ import torch
 from generation_factories import make_conditions
 from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.datasets.skeleton import PELVIS, TRAJECTORY_JOINTS
-from sketch2colab.models.baselines.retimer import dtw_source_index, floor_yaw, resample_frames, turn_about_y
+from sketch2colab.models.baselines.retimer import dtw_source_index, floor_yaw, resample_frames
 from sketch2colab.models.baselines.retrieval import EncoderConfig, MotionDescriptorEncoder, proxy_motion, retrieve
 from sketch2colab.models.baselines.retrieval_adapt import MotionIndex, RetrievalAdapt, RetrievalAdaptConfig
 from sketch2colab.models.baselines.tuner import (TunerConfig, apply_velocity_scale, blend_windows, hann_weights,
                                                  take_windows)
 from sketch2colab.models.diffusion import VPSchedule, ddim_sample
-from sketch2colab.models.features import FEATURE_WIDTH, HUMAN_ROOT, HUMAN_VEL, rotate_translate
+from sketch2colab.models.features import FEATURE_WIDTH, HUMAN_ROOT, HUMAN_VEL, rotate_translate, turn_about_y
 
 H, O, N = 2, 1, 120
 SMALL = RetrievalAdaptConfig(encoder=EncoderConfig(width=32, layers=1, heads=2),
@@ -244,6 +244,7 @@ def test_alignment_does_not_depend_on_where_the_retrieved_clip_stood():
     moving it first changes nothing (the old placement only moved it, keeping its heading)."""
     model = RetrievalAdapt(SMALL, H, O, FEATURE_WIDTH).eval()
     feats, mask, cond = _features(2, seed=5), torch.ones(2, H + O, dtype=torch.bool), make_conditions()
-    elsewhere = rotate_translate(feats, torch.tensor([1.2, -2.5]), torch.tensor([[3.0, 0.0, -2.0], [-1.0, 0.0, 4.0]]), H)
+    turn, shift = torch.tensor([1.2, -2.5]), torch.tensor([[3.0, 0.0, -2.0], [-1.0, 0.0, 4.0]])
+    elsewhere = rotate_translate(feats, turn, shift, H)
     placed, placed_elsewhere = model.align(feats, mask, cond, *_stats()), model.align(elsewhere, mask, cond, *_stats())
     torch.testing.assert_close(placed_elsewhere, placed, atol=2e-4, rtol=0)
