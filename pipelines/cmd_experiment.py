@@ -29,15 +29,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "Sketch2Anim-INT per seed (Table 2, S6); none: leave them out")
     p.add_argument("--stages", nargs="+", default=[], metavar="STAGE",
                    help=f"run only these steps (their inputs must exist): {', '.join(STAGE_KEYS)}")
-    p.add_argument("--raw", default="", metavar="RAW_DIR", help="raw dataset root (default: the built-in data)")
-    p.add_argument("--source", choices=("core4d", "interhuman"), default="core4d", help="raw format (default core4d)")
+    p.add_argument("--raw", default="", metavar="RAW_DIR",
+                   help="raw dataset root (default: the built-in data); with --source union the folder holding "
+                   "core4d/ and interhuman/")
+    p.add_argument("--source", choices=("core4d", "interhuman", "union"), default="core4d",
+                   help="raw format (default core4d); union: both, with the training-set rows of Tables S1, S2 "
+                   "and S4 (Table 2 on the CORE4D test split, Table S2 on InterHuman's)")
     p.add_argument("--clips", type=int, default=24, help="built-in sequences to generate (default 24)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a training-config value for every stage (repeatable)")
     p.add_argument("--teacher-sampler", choices=("ddpm", "ddim"), default="ddpm",
                    help="teacher and Sketch2Anim-INT sampler (default ddpm, all 1000 steps)")
     p.add_argument("--teacher-steps", type=int, default=50, help="DDIM steps with --teacher-sampler ddim")
-    p.add_argument("--student-steps", type=int, default=30, help="student Heun steps (default 30)")
+    p.add_argument("--student-steps", type=int, default=30,
+                   help="student Heun steps on CORE4D-format clips (default 30)")
+    p.add_argument("--student-steps-interhuman", type=int, default=60,
+                   help="student Heun steps on InterHuman clips (default 60, as the paper)")
     p.add_argument("--samples-per-clip", type=int, default=1, help="generations per test storyboard (default 1)")
     p.add_argument("--trace-clips", type=int, default=4,
                    help="storyboards traced per solver step for the energy-vs-step plot (default 4; 0: none)")
@@ -55,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
                              clips=args.clips,
                              overrides=tuple(args.overrides), teacher_sampler=args.teacher_sampler,
                              teacher_steps=args.teacher_steps, student_steps=args.student_steps,
+                             student_steps_interhuman=args.student_steps_interhuman,
                              samples_per_clip=args.samples_per_clip, trace_clips=args.trace_clips,
                              split=args.split, device=args.device)
     return run_experiment(opts)

@@ -1,5 +1,7 @@
 """``EXP_DIR/report.md`` of ``s2c experiment``: Tables 2, S5, S6 and S7 shaped as in the supplement
-(Table 2 / S6 with the Supp. S4.6 baselines RetrievAdapt and Sketch2Anim-INT next to ours).
+(Table 2 / S6 with the Supp. S4.6 baselines RetrievAdapt and Sketch2Anim-INT next to ours), and with
+``--source union`` the training-set Tables S1 (CORE4D-only baselines), S2 (the InterHuman test
+split) and S4 (joint training of teacher and student).
 
 Reads what the plan's steps wrote — each row's ``metrics.json`` (``s2c evaluate``), the
 generation records (seconds per clip) and ``timings.json`` (training wall / CPU seconds) — and
@@ -20,8 +22,8 @@ from sketch2colab.datasets.generated_shards import load_generation_records
 from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.pipelines.evaluation.evaluate_stage import protocol_notes
 from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS, Value, markdown_table, write_csv
-from sketch2colab.pipelines.experiment_stage import (BASELINES, RECON, STUDENT, TEACHER, ExperimentOptions, Row,
-                                                     generated_rows, not_run_rows)
+from sketch2colab.pipelines.experiment_stage import (BASELINES, RECON, STUDENT, TEACHER, UNION, ExperimentOptions, Row,
+                                                     generated_rows, main_dataset, not_run_rows)
 
 GROUND_TRUTH = "ground truth"
 # Table 2 / S6 rows: row key -> the training stage whose wall / CPU seconds Table S6 shows (a
@@ -65,9 +67,11 @@ def _aggregate(row: Row) -> tuple[dict, dict] | None:
     return mine, agg[GROUND_TRUTH]
 
 
-def collect(opts: ExperimentOptions) -> tuple[dict[str, list[dict]], list[Row]]:
-    """Per row name, the aggregate figures of each evaluated seed (ground truth first); and the rows."""
-    rows = generated_rows(opts)
+def collect(opts: ExperimentOptions, dataset: str | None = None) -> tuple[dict[str, list[dict]], list[Row]]:
+    """Per row name, the aggregate figures of each evaluated seed (ground truth first); and the rows
+    of the rows sampled on ``dataset``'s split (default: the main dataset's)."""
+    dataset = dataset or main_dataset(opts).source
+    rows = [r for r in generated_rows(opts) if r.dataset == dataset]
     per_row: dict[str, list[dict]] = {GROUND_TRUTH: []}
     for row in rows:
         found = _aggregate(row)
@@ -130,13 +134,43 @@ def _notes(opts: ExperimentOptions, summary: Mapping[str, Mapping[str, Value]]) 
     plain = {name: {k: v[0] if isinstance(v, tuple) else v for k, v in row.items()} for name, row in summary.items()}
     notes = protocol_notes(plain)
     trained = [name for name in BASELINES if name in summary]
-    if trained:
+    if trained and opts.source == UNION:
+        notes.append(f"{' and '.join(trained)} in Table 2: trained on the CORE4D + InterHuman union (training_set "
+                     f"= all; Sketch2Anim-INT on the Joint teacher), as the paper; the teacher and the student on "
+                     f"CORE4D only. The VQ-VAE, aligner and evaluator are trained once, on the union.")
+    elif trained:
         notes.append(f"{' and '.join(trained)}: trained on this experiment's one dataset ({opts.source}; "
                      f"training_set = all), not the paper's CORE4D + InterHuman union of Table 2.")
     missing = not_run_rows(opts)
     if missing:
         notes.append("Rows not run: " + "; ".join(f"{name} ({why})" for name, why in missing.items()) + ".")
     return notes
+
+
+def _pick(summary: Mapping[str, Mapping[str, Value]], names: Sequence[str]) -> dict[str, Mapping[str, Value]]:
+    return {n: summary[n] for n in dict.fromkeys(names) if n in summary}
+
+
+def training_set_tables(opts: ExperimentOptions, summary: Mapping[str, Mapping[str, Value]], rows: Sequence[Row],
+                        student: str, teacher: str) -> tuple[list[str], dict[str, list[dict]]]:
+    """Tables S1, S2 and S4 of a ``--source union`` experiment (Markdown sections), and the
+    InterHuman rows' figures per seed (:func:`collect`)."""
+    per_row = collect(opts, "interhuman")[0]
+    ih = {name: summarize(values) for name, values in per_row.items()}
+    recon = next((r.name for r in rows if r.key == RECON), "")
+    s1 = [GROUND_TRUTH, recon, *(r.name for r in rows if r.name.endswith("(CORE4D-only)")), teacher, student]
+    s4 = [GROUND_TRUTH, teacher, *(r.name for r in rows if r.key == f"joint/{TEACHER}"), student,
+          *(r.name for r in rows if r.key == f"joint/{STUDENT}")]
+    empty = "(no row of this table was evaluated)"
+    return [
+        "## Table S1: CORE4D test, CORE4D-only training\n\n" + (markdown_table(_pick(summary, s1), COLUMNS)
+                                                               if len(_pick(summary, s1)) > 1 else empty),
+        "## Table S2: InterHuman test\n\n" + (markdown_table(ih, COLUMNS) if len(ih) > 1 else empty)
+        + "\n\nCORE4D, zero-shot: trained on CORE4D only; InterHuman-only: trained on InterHuman only (the baselines "
+          "too). Object and anchor columns do not apply (no objects).",
+        "## Table S4: joint CORE4D + InterHuman training (CORE4D test)\n\n"
+        + (markdown_table(_pick(summary, s4), COLUMNS) if len(_pick(summary, s4)) > 1 else empty),
+    ], per_row
 
 
 def write_experiment_report(opts: ExperimentOptions, timings: Mapping[str, Mapping[str, float]],
@@ -146,28 +180,36 @@ def write_experiment_report(opts: ExperimentOptions, timings: Mapping[str, Mappi
     per_row, rows = collect(opts)
     summary = {name: summarize(values) for name, values in per_row.items()}
     student = next((r.name for r in rows if r.key == STUDENT), "")
+    teacher = next((r.name for r in rows if r.key == TEACHER), "")
     main_rows = [GROUND_TRUTH] + list(dict.fromkeys(r.name for r in rows if r.key in MAIN_STAGES))
     ablations = [student] + list(dict.fromkeys(r.name for r in rows if r.key.startswith(f"{STUDENT}-")))
+    variants = list(dict.fromkeys(r.name for r in rows if "/" in r.key))
     s5_names = [student] + [f"Sketch2Colab {n}" for n in S5_ROWS]
-    table2 = {n: summary[n] for n in main_rows if n in summary}
+    table2 = _pick(summary, main_rows)
     s5 = {_short(n, student): summary[n] for n in s5_names if n in summary}
     seeds = f"mean ± std over {opts.seeds} seeds" if opts.seeds > 1 else "one seed"
+    tested = f"{main_dataset(opts).source} {opts.split} split" + (", InterHuman for Table S2" if opts.source == UNION
+                                                                  else "")
+    extra, ih_seeds = ([], {}) if opts.source != UNION else training_set_tables(opts, summary, rows, student, teacher)
     parts = [
-        f"# Experiment report ({opts.config} config, {opts.split} split, {seeds})",
+        f"# Experiment report ({opts.config} config, {tested}, {seeds})",
         "## Table 2: main results\n\n" + markdown_table(table2, COLUMNS),
+        *extra,
         "## Table S5: ablations (Average protocol)\n\n" + (markdown_table(s5, COLUMNS, label="Variant")
                                                            if len(s5) > 1 else "(no ablation row was run)"),
         "## Table S6: efficiency\n\n" + efficiency_table(rows, summary, timings),
         "## Table S7: CTMC state granularity\n\n" + _s7_table(summary, student),
-        "## Further figures\n\n" + markdown_table({**table2, **{n: summary[n] for n in ablations[1:] if n in summary}},
+        "## Further figures\n\n" + markdown_table({**table2, **_pick(summary, ablations[1:] + variants)},
                                                   EXTRA_COLUMNS),
         "## Plots\n\n" + "\n".join(plot_lines),
         "## Notes\n\n" + "\n".join(f"- {n}" for n in _notes(opts, summary)),
     ]
     text = "\n\n".join(parts) + "\n"
     (out / "report.md").write_text(text)
-    write_csv(out / "metrics.csv", summary)
+    per_seed = {**per_row, **{f"{name} [InterHuman test]": values for name, values in ih_seeds.items()}}
+    everything = {name: summarize(values) for name, values in per_seed.items()}
+    write_csv(out / "metrics.csv", everything)
     atomic_write_json(out / "metrics.json", {"summary": {k: {m: list(v) if isinstance(v, tuple) else v
-                                                             for m, v in row.items()} for k, row in summary.items()},
-                                             "per_seed": per_row, "timings": dict(timings)})
+                                                             for m, v in row.items()} for k, row in everything.items()},
+                                             "per_seed": per_seed, "timings": dict(timings)})
     return text

@@ -27,10 +27,31 @@ row name -> the ``s2c train`` stage that makes it. Per seed, Sketch2Anim-INT fre
 teacher as its latent backbone (``sketch2anim_int.backbone_checkpoint``) and samples as the
 teacher does (``--teacher-sampler``: DDPM over every step, 1000 in the paper config);
 RetrievAdapt samples with its tuner's DDIM steps (``retrieval_adapt.model.tuner.steps``). Both
-read the shared VQ-VAE and aligner and are scored by the same evaluator. Their training-set
-variants (Tables S1 / S2, :data:`BASELINE_TRAINING_SETS`) need a CORE4D and an InterHuman folder;
-an experiment ingests one dataset, so they are listed as not run (:func:`not_run_rows`), and
-the baselines' ``training_set = "all"`` is that one dataset.
+read the shared VQ-VAE and aligner and are scored by the same evaluator.
+
+Datasets (``--source``). With ``core4d`` or ``interhuman`` the experiment ingests one dataset, the
+baselines' ``training_set = "all"`` is that dataset, and the training-set rows of Tables S1 / S2 /
+S4 are listed as not run (:func:`not_run_rows`). With ``union`` it ingests both formats (the
+built-in generator writes both; ``--raw ROOT`` reads ``ROOT/core4d`` and ``ROOT/interhuman``) into
+``motion/<format>`` and ``storyboard/<format>``, and makes the rows of the supplement's
+training-set tables (Supp. S5, "training data"):
+
+    VQ-VAE, aligner                              the union (one latent space for both test sets)
+    evaluator                                    one per dataset (``runs/evaluator``: CORE4D,
+                                                 ``runs/evaluator-interhuman``), as text-motion
+                                                 evaluators are per dataset
+    teacher, CTMC, surrogate, student            CORE4D (Table 2, as the paper), plus the variants of
+                                                 :data:`OURS_TRAINING_SETS`: InterHuman-only (Table S2),
+                                                 Joint = the union (Table S4)
+    RetrievAdapt, Sketch2Anim-INT                 the union (Table 2), plus :data:`BASELINE_TRAINING_SETS`:
+                                                 CORE4D-only (Table S1), InterHuman-only (Table S2),
+                                                 by the stages' ``training_set`` switch
+
+Sketch2Anim-INT freezes the teacher trained on its own training set (union: the Joint teacher).
+Rows are sampled on the CORE4D test split (Tables 2, S1, S4, S5 - S7) or the InterHuman one
+(Table S2: the CORE4D-trained teacher and student zero-shot, their InterHuman-only variants and the
+InterHuman-only baselines), the student with ``--student-steps`` Heun steps on CORE4D-format clips
+and ``--student-steps-interhuman`` on InterHuman ones (S4.4: 30 / 60).
 """
 
 from __future__ import annotations
@@ -74,6 +95,11 @@ BASELINES: dict[str, str] = {"RetrievAdapt": "retrieval-adapt", "Sketch2Anim-INT
 # Tables S1 / S2: the baselines retrained on one dataset: row suffix -> (`training_set` value, table).
 BASELINE_TRAINING_SETS: dict[str, tuple[str, str]] = {"CORE4D-only": ("core4d", "S1"),
                                                       "InterHuman-only": ("interhuman", "S2")}
+# Tables S2 / S4 (``--source union``): teacher, CTMC, surrogate and student retrained on another
+# training set than Table 2's CORE4D: row suffix -> (training set, table).
+OURS_TRAINING_SETS: dict[str, tuple[str, str]] = {"InterHuman-only": ("interhuman", "S2"), "Joint": ("all", "S4")}
+SOURCES = ("core4d", "interhuman")
+UNION = "union"
 SHARED_STAGES = ("vqvae", "align", "evaluator")
 SEEDED_STAGES = ("teacher", "ctmc", "surrogate", "student")
 STAGE_KEYS = ("synth", "ingest", "storyboard", *SHARED_STAGES, *SEEDED_STAGES, *BASELINES.values(), "sample",
@@ -93,13 +119,15 @@ class ExperimentOptions:
         ablations: "none", "sampling" (no retraining) or "all".
         baselines: "all" (the :data:`BASELINES` rows) or "none".
         stages: stage keys to run (empty: all), from :data:`STAGE_KEYS`.
-        raw: a raw dataset root to ingest ("" = the built-in generator into ``out/raw``).
-        source: its format (core4d | interhuman).
+        raw: a raw dataset root to ingest ("" = the built-in generator into ``out/raw``); with
+            source "union" the folder holding ``core4d/`` and ``interhuman/``.
+        source: its format (core4d | interhuman), or "union": both (module docstring).
         clips: sequences the built-in generator writes.
         overrides: ``--set`` overrides passed to every training command.
         teacher_sampler, teacher_steps: how the teacher and Sketch2Anim-INT sample (DDPM, all their
             steps, as in the paper; teacher_steps are the DDIM steps).
-        student_steps: Heun steps of the student (30 as in the paper).
+        student_steps: Heun steps of the student on CORE4D-format clips (30 as in the paper).
+        student_steps_interhuman: Heun steps on InterHuman clips (60 as in the paper).
         samples_per_clip: generations per test storyboard.
         trace_clips: storyboards whose guided student sampling is traced per solver step, guided
             and unguided, for the energy-vs-step plot (:mod:`..energy_trace`; 0: no plot).
@@ -120,15 +148,19 @@ class ExperimentOptions:
     teacher_sampler: str = "ddpm"
     teacher_steps: int = 50
     student_steps: int = 30
+    student_steps_interhuman: int = 60
     samples_per_clip: int = 1
     trace_clips: int = 4
     split: str = "test"
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        if self.seeds < 1 or self.clips < 1 or self.samples_per_clip < 1 or self.student_steps < 1:
-            raise ConfigError(f"--seeds, --clips, --samples-per-clip and --student-steps must be >= 1, got "
-                              f"{self.seeds}, {self.clips}, {self.samples_per_clip}, {self.student_steps}")
+        if min(self.seeds, self.clips, self.samples_per_clip, self.student_steps, self.student_steps_interhuman) < 1:
+            raise ConfigError(f"--seeds, --clips, --samples-per-clip, --student-steps and --student-steps-interhuman "
+                              f"must be >= 1, got {self.seeds}, {self.clips}, {self.samples_per_clip}, "
+                              f"{self.student_steps}, {self.student_steps_interhuman}")
+        if self.source not in (*SOURCES, UNION):
+            raise ConfigError(f"--source must be one of {', '.join((*SOURCES, UNION))}, got {self.source!r}")
         if self.trace_clips < 0:
             raise ConfigError(f"--trace-clips must be >= 0, got {self.trace_clips}")
         if self.ablations not in ("none", "sampling", "all"):
@@ -158,7 +190,8 @@ class Step:
 @dataclass(frozen=True)
 class Row:
     """A generated row: its table name, generated folder, evaluation folder, seed (None: seed-free),
-    the run it samples (or the VQ-VAE run), sampler and steps."""
+    the run it samples (or the VQ-VAE run), sampler and steps, and the dataset whose split it is
+    sampled on and scored against ("": the experiment's one dataset)."""
 
     name: str
     key: str
@@ -168,13 +201,62 @@ class Row:
     run: Path
     sampler: str
     steps: int
+    dataset: str = ""
+
+
+@dataclass(frozen=True)
+class DatasetDirs:
+    """One ingested dataset of the experiment: its raw root, motion and storyboard folders."""
+
+    source: str
+    raw: Path
+    motion: Path
+    storyboard: Path
 
 
 def _layout(opts: ExperimentOptions) -> dict[str, Path]:
     out = Path(opts.out)
-    raw = Path(opts.raw) if opts.raw else out / "raw" / opts.source
-    return {"raw": raw, "motion": out / "motion", "storyboard": out / "storyboard", "runs": out / "runs",
-            "generated": out / "generated", "eval": out / "eval", "logs": out / "logs"}
+    return {"runs": out / "runs", "generated": out / "generated", "eval": out / "eval", "logs": out / "logs"}
+
+
+def datasets(opts: ExperimentOptions) -> dict[str, DatasetDirs]:
+    """The experiment's datasets by format, the main one (whose split Table 2 reports) first.
+
+    One dataset: ``motion/``, ``storyboard/`` (raw: ``--raw`` or ``raw/<format>``); ``union``:
+    ``motion/<format>``, ``storyboard/<format>`` (raw: ``<--raw or raw>/<format>``)."""
+    out = Path(opts.out)
+    if opts.source != UNION:
+        raw = Path(opts.raw) if opts.raw else out / "raw" / opts.source
+        return {opts.source: DatasetDirs(opts.source, raw, out / "motion", out / "storyboard")}
+    root = Path(opts.raw) if opts.raw else out / "raw"
+    return {src: DatasetDirs(src, root / src, out / "motion" / src, out / "storyboard" / src) for src in SOURCES}
+
+
+def main_dataset(opts: ExperimentOptions) -> DatasetDirs:
+    """The dataset of Table 2 (CORE4D in a union experiment)."""
+    return next(iter(datasets(opts).values()))
+
+
+def _data_sets(opts: ExperimentOptions, training_set: str) -> list[str]:
+    """``--set`` overrides that make a stage read ``training_set`` ("all" or a format)."""
+    found = datasets(opts)
+    if opts.source != UNION:
+        d = found[opts.source]
+        return [f"data.motion_dir={d.motion}", f"data.storyboard_dir={d.storyboard}"]
+    chosen = [d for src, d in found.items() if training_set in ("all", src)]
+    if len(chosen) == 1:  # the one-folder form: `s2c sample` and the evaluator read data.motion_dir
+        return [f"data.motion_dir={chosen[0].motion}", f"data.storyboard_dir={chosen[0].storyboard}",
+                "data.motion_dirs=[]", "data.storyboard_dirs=[]"]
+    return ["data.motion_dir=", "data.storyboard_dir=",
+            f"data.motion_dirs={json.dumps([str(d.motion) for d in chosen])}",
+            f"data.storyboard_dirs={json.dumps([str(d.storyboard) for d in chosen])}"]
+
+
+def evaluator_run(opts: ExperimentOptions, source: str) -> Path:
+    """The evaluator that scores a dataset's rows: one per dataset, trained on that dataset alone (an
+    evaluator refuses other reference folders; text-motion evaluators are per dataset, as in the field)."""
+    runs = _layout(opts)["runs"]
+    return runs / "evaluator" if source == main_dataset(opts).source else runs / f"evaluator-{source}"
 
 
 def _slug(name: str) -> str:
@@ -214,15 +296,19 @@ def baseline_rows(opts: ExperimentOptions) -> dict[str, str]:
 
 
 def not_run_rows(opts: ExperimentOptions) -> dict[str, str]:
-    """Rows of Tables 2 / S1 / S2 / S5 / S7 this run leaves out, with the reason (written into report.md)."""
+    """Rows of Tables 2 / S1 / S2 / S4 / S5 / S7 this run leaves out, with the reason (written into report.md)."""
     out = {name: "run with --baselines all" for name in BASELINES if opts.baselines == "none"}
-    # an experiment ingests one dataset: the switch has no second folder to leave out or pick
-    for suffix, (value, table) in BASELINE_TRAINING_SETS.items():
-        for name in BASELINES:
-            why = (f"with one dataset it equals the {name} row (all = that dataset)" if value == opts.source
-                   else f"needs {value} data next to the {opts.source} folder")
-            out[f"{name} ({suffix})"] = (f"Table {table}, training_set = {value}: {why}; this experiment "
-                                         f"ingests one dataset ({opts.source})")
+    if opts.source != UNION:  # one dataset: the switch has no second folder to leave out or pick
+        variants = {f"{name} ({suffix})": (value, table, f"trains {name}")
+                    for suffix, (value, table) in BASELINE_TRAINING_SETS.items() for name in BASELINES}
+        variants.update({f"{name} ({suffix})": (value, table, f"trains the {name}")
+                         for suffix, (value, table) in OURS_TRAINING_SETS.items()
+                         for name in ("COLLAGE teacher", "Sketch2Colab student")})
+        for row, (value, table, what) in variants.items():
+            why = (f"with one dataset it equals the main row ({value} = that dataset)" if value == opts.source
+                   else f"{what} on {'CORE4D + InterHuman' if value == 'all' else value} data")
+            out[row] = (f"Table {table}: {why}; this experiment ingests one dataset ({opts.source}): "
+                        f"run with --source union")
     out.update({name: "no sampling-time switch in the sampler yet" for name, sets in SAMPLING_ABLATIONS.items()
                 if sets is None and opts.ablations != "none"})
     if opts.ablations != "all":
@@ -235,20 +321,22 @@ def not_run_rows(opts: ExperimentOptions) -> dict[str, str]:
 
 
 def data_steps(opts: ExperimentOptions, frames: int) -> list[Step]:
-    """synth (unless --raw) -> ingest -> storyboard."""
-    p = _layout(opts)
+    """Per dataset: synth (unless --raw) -> ingest -> storyboard."""
     steps = []
-    if not opts.raw:
-        steps.append(Step("synth", "synth", "generate the built-in dataset", p["raw"].parent,
-                          ["synth", "--out", str(p["raw"].parent), "--clips", str(opts.clips), "--format", opts.source],
-                          done=lambda: p["raw"].is_dir() and any(p["raw"].iterdir())))
-    steps += [
-        Step("ingest", "ingest", f"ingest the {opts.source} folder into motion shards", p["motion"],
-             ["ingest", "--source", opts.source, "--root", str(p["raw"]), "--out", str(p["motion"]),
-              "--clip-frames", str(frames), "--stride", str(frames // 2)]),
-        Step("storyboard", "storyboard", "synthesize storyboards", p["storyboard"],
-             ["storyboard", "--motion", str(p["motion"]), "--out", str(p["storyboard"])]),
-    ]
+    union = opts.source == UNION
+    for src, d in datasets(opts).items():
+        tag = f" {src}" if union else ""
+        if not opts.raw:
+            steps.append(Step(f"synth{tag}", "synth", f"generate the built-in {src} dataset", d.raw.parent,
+                              ["synth", "--out", str(d.raw.parent), "--clips", str(opts.clips), "--format", src],
+                              done=lambda d=d: d.raw.is_dir() and any(d.raw.iterdir())))
+        steps += [
+            Step(f"ingest{tag}", "ingest", f"ingest the {src} folder into motion shards", d.motion,
+                 ["ingest", "--source", src, "--root", str(d.raw), "--out", str(d.motion),
+                  "--clip-frames", str(frames), "--stride", str(frames // 2)]),
+            Step(f"storyboard{tag}", "storyboard", f"synthesize {src} storyboards", d.storyboard,
+                 ["storyboard", "--motion", str(d.motion), "--out", str(d.storyboard)]),
+        ]
     return steps
 
 
@@ -259,54 +347,93 @@ def _ctmc_states(opts: ExperimentOptions, ctmc_sets: Sequence[str] = ()) -> int:
     return load_experiment(opts.config, [*opts.overrides, *ctmc_sets]).ctmc.model.num_states
 
 
+def ours_variants(opts: ExperimentOptions) -> dict[str, str]:
+    """Run sub-folder ("" = Table 2's runs) -> training set of the teacher, CTMC, surrogate and student."""
+    if opts.source != UNION:
+        return {"": "all"}
+    return {"": "core4d", **{_slug(suffix): value for suffix, (value, _) in OURS_TRAINING_SETS.items()}}
+
+
+def baseline_variants(opts: ExperimentOptions) -> dict[str, str]:
+    """Run sub-folder ("" = Table 2's runs) -> the baselines' ``training_set``."""
+    if opts.source != UNION:
+        return {"": "all"}
+    return {"": "all", **{_slug(suffix): value for suffix, (value, _) in BASELINE_TRAINING_SETS.items()}}
+
+
+def _teacher_of(opts: ExperimentOptions, training_set: str) -> str:
+    """The ours-variant sub-folder whose teacher was trained on ``training_set`` (Sketch2Anim-INT's backbone)."""
+    return next(sub for sub, value in ours_variants(opts).items() if value == training_set)
+
+
 def training_steps(opts: ExperimentOptions) -> list[Step]:
-    """The shared stages once, then per seed the seeded stages, the baselines and the retrained ablations."""
+    """The shared stages once, then per seed the seeded stages (per training set), the baselines (per
+    training set) and the retrained ablations."""
     p = _layout(opts)
-    data = [f"data.motion_dir={p['motion']}", f"data.storyboard_dir={p['storyboard']}"]
-    shared = {s: p["runs"] / s for s in SHARED_STAGES}
+    union = opts.source == UNION
+    data = _data_sets(opts, "all")
+    shared = {s: p["runs"] / s for s in ("vqvae", "align")}
     frozen = [f"vqvae_checkpoint={shared['vqvae']}", f"align_checkpoint={shared['align']}"]
     steps = [Step("train vqvae", "vqvae", "train the hierarchical VQ-VAE", shared["vqvae"],
                   _train_argv(opts, "vqvae", shared["vqvae"], data)),
              Step("train align", "align", "train the 2D/3D alignment encoders", shared["align"],
                   _train_argv(opts, "align", shared["align"], data + [f"align.{frozen[0]}"])),
-             Step("train evaluator", "evaluator", "train the text-motion evaluator", shared["evaluator"],
-                  _train_argv(opts, "evaluator", shared["evaluator"], data))]
+             *[Step(f"train {evaluator_run(opts, src).name}", "evaluator", f"train the text-motion evaluator{on}",
+                    evaluator_run(opts, src), _train_argv(opts, "evaluator", evaluator_run(opts, src),
+                                                          _data_sets(opts, src)))
+               for src, on in ((src, f" on {src}" if union else "") for src in datasets(opts))]]
     for seed in range(opts.seeds):
         runs = p["runs"] / f"seed-{seed}"
-        seeded = data + [f"{_table(s)}.train.seed={seed}" for s in (*SEEDED_STAGES, *baseline_rows(opts).values())]
+        seeded = [f"{_table(s)}.train.seed={seed}" for s in (*SEEDED_STAGES, *baseline_rows(opts).values())]
 
-        def train(stage: str, out_dir: Path, what: str, extra: Sequence[str] = ()) -> Step:
-            sets = seeded + [f"{_table(stage)}.{f}" for f in frozen] + list(extra)
-            return Step(f"train {out_dir.name} (seed {seed})", stage, what, out_dir,
+        def train(stage: str, out_dir: Path, what: str, training_set: str, extra: Sequence[str] = ()) -> Step:
+            sets = _data_sets(opts, training_set) + seeded + [f"{_table(stage)}.{f}" for f in frozen] + list(extra)
+            return Step(f"train {out_dir.relative_to(runs).as_posix()} (seed {seed})", stage, what, out_dir,
                         _train_argv(opts, stage, out_dir, sets))
 
-        student_sets = [f"student.teacher_checkpoint={runs / TEACHER}", f"student.ctmc_checkpoint={runs / 'ctmc'}",
-                        f"student.surrogate_checkpoint={runs / 'surrogate'}",
-                        f"student.model.num_phases={_ctmc_states(opts)}"]
-        steps += [train("teacher", runs / TEACHER, "train the diffusion teacher"),
-                  train("ctmc", runs / "ctmc", "train the CTMC phase scheduler"),
-                  train("surrogate", runs / "surrogate", "train the Jacobian surrogate"),
-                  train("student", runs / STUDENT, "distil the rectified-flow student", student_sets)]
-        backbone = [f"sketch2anim_int.backbone_checkpoint={runs / TEACHER}"]  # this seed's teacher, frozen
-        for name, stage in baseline_rows(opts).items():
-            steps.append(train(stage, runs / stage, f"train the {name} baseline",
-                               backbone if stage == "sketch2anim-int" else ()))
+        for sub, training_set in ours_variants(opts).items():
+            vdir, on = runs / sub, f" on {training_set}" if sub else ""
+            student_sets = [f"student.teacher_checkpoint={vdir / TEACHER}", f"student.ctmc_checkpoint={vdir / 'ctmc'}",
+                            f"student.surrogate_checkpoint={vdir / 'surrogate'}",
+                            f"student.model.num_phases={_ctmc_states(opts)}"]
+            steps += [train("teacher", vdir / TEACHER, f"train the diffusion teacher{on}", training_set),
+                      train("ctmc", vdir / "ctmc", f"train the CTMC phase scheduler{on}", training_set),
+                      train("surrogate", vdir / "surrogate", f"train the Jacobian surrogate{on}", training_set),
+                      train("student", vdir / STUDENT, f"distil the rectified-flow student{on}", training_set,
+                            student_sets)]
+        for sub, training_set in baseline_variants(opts).items():
+            vdir = runs / sub
+            backbone = runs / _teacher_of(opts, training_set) / TEACHER  # this seed's teacher, frozen
+            for name, stage in baseline_rows(opts).items():
+                extra = [f"{_table(stage)}.training_set={training_set}"] if union else []
+                if stage == "sketch2anim-int":
+                    extra.append(f"sketch2anim_int.backbone_checkpoint={backbone}")
+                on = f" on {training_set}" if union else ""
+                steps.append(train(stage, vdir / stage, f"train the {name} baseline{on}", "all", extra))
+        main_set = ours_variants(opts)[""]
         for name, sets in retrain_rows(opts).items():
             ctmc_sets, own = _split_overrides(sets)
             ctmc_dir = runs / "ctmc"
             if ctmc_sets:
                 ctmc_dir = runs / f"ctmc-{_slug(name)}"
-                steps.append(train("ctmc", ctmc_dir, f"train the CTMC for {name}", ctmc_sets))
-            extra = [s for s in student_sets if not s.startswith(("student.ctmc_checkpoint=", "student.model.num_"))]
-            extra += [f"student.ctmc_checkpoint={ctmc_dir}",
-                      f"student.model.num_phases={_ctmc_states(opts, ctmc_sets)}", *own]
-            steps.append(train("student", runs / f"student-{_slug(name)}", f"train the student {name}", extra))
+                steps.append(train("ctmc", ctmc_dir, f"train the CTMC for {name}", main_set, ctmc_sets))
+            extra = [f"student.teacher_checkpoint={runs / TEACHER}",
+                     f"student.surrogate_checkpoint={runs / 'surrogate'}", f"student.ctmc_checkpoint={ctmc_dir}",
+                     f"student.model.num_phases={_ctmc_states(opts, ctmc_sets)}", *own]
+            steps.append(train("student", runs / f"student-{_slug(name)}", f"train the student {name}", main_set,
+                               extra))
     return steps
 
 
+def _student_steps(opts: ExperimentOptions, source: str) -> int:
+    """Heun steps on a dataset's clips (S4.4: Q = 30 for CORE4D-format clips, 60 for InterHuman)."""
+    return opts.student_steps_interhuman if source == "interhuman" else opts.student_steps
+
+
 def generated_rows(opts: ExperimentOptions) -> list[Row]:
-    """The generated rows in table order: VQ-VAE reconstruction, then per seed the baselines, teacher,
-    student, ablations."""
+    """The generated rows in table order: on the main dataset the VQ-VAE reconstruction, then per seed
+    the baselines, teacher, student, ablations (and with ``--source union`` the training-set
+    variants of Tables S1 / S4); then, in a union experiment, the InterHuman rows of Table S2."""
     from sketch2colab.pipelines.training.experiment import load_experiment
 
     p = _layout(opts)
@@ -314,63 +441,106 @@ def generated_rows(opts: ExperimentOptions) -> list[Row]:
     ddpm = config.teacher.diffusion.num_steps  # DDPM runs every step (Sketch2Anim-INT: its backbone's schedule)
     teacher_steps = opts.teacher_steps if opts.teacher_sampler == "ddim" else ddpm
     teacher = f"{opts.teacher_sampler.upper()}-{teacher_steps}"
-    rows = [Row("VQ-VAE reconstruction", RECON, p["generated"] / RECON, p["eval"] / RECON, None,
-                p["runs"] / "vqvae", "vqvae", 0)]
+    union = opts.source == UNION
+
+    def sampler_of(stage: str) -> tuple[str, int]:
+        return ((opts.teacher_sampler, teacher_steps) if stage == "sketch2anim-int"
+                else ("ddim", config.retrieval_adapt.model.tuner.steps))
+
+    def row(name: str, key: str, seed: int | None, run: Path, sampler: str, steps: int, source: str) -> Row:
+        where = [source] if union else []
+        where += [] if seed is None else [f"seed-{seed}"]
+        return Row(name, key, p["generated"].joinpath(*where, key), p["eval"].joinpath(*where, key), seed, run,
+                   sampler, steps, source)
+
+    main = main_dataset(opts).source
+    rows = [row("VQ-VAE reconstruction", RECON, None, p["runs"] / "vqvae", "vqvae", 0, main)]
     for seed in range(opts.seeds):
-        runs, gen, ev = p["runs"] / f"seed-{seed}", p["generated"] / f"seed-{seed}", p["eval"] / f"seed-{seed}"
+        runs = p["runs"] / f"seed-{seed}"
         for name, stage in baseline_rows(opts).items():
-            sampler, steps = ((opts.teacher_sampler, teacher_steps) if stage == "sketch2anim-int"
-                              else ("ddim", config.retrieval_adapt.model.tuner.steps))
-            rows.append(Row(name, stage, gen / stage, ev / stage, seed, runs / stage, sampler, steps))
-        rows.append(Row(f"COLLAGE teacher ({teacher})", TEACHER, gen / TEACHER, ev / TEACHER, seed, runs / TEACHER,
-                        opts.teacher_sampler, teacher_steps))
-        full = f"Sketch2Colab student (Heun-{opts.student_steps}, guided)"
-        rows.append(Row(full, STUDENT, gen / STUDENT, ev / STUDENT, seed, runs / STUDENT, "heun",
-                        opts.student_steps))
+            rows.append(row(name, stage, seed, runs / stage, *sampler_of(stage), main))
+        rows.append(row(f"COLLAGE teacher ({teacher})", TEACHER, seed, runs / TEACHER, opts.teacher_sampler,
+                        teacher_steps, main))
+        q = _student_steps(opts, main)
+        rows.append(row(f"Sketch2Colab student (Heun-{q}, guided)", STUDENT, seed, runs / STUDENT, "heun", q, main))
         for name in [*sampling_rows(opts), *retrain_rows(opts)]:
             slug = f"student-{_slug(name)}"
             run = runs / slug if name in retrain_rows(opts) else runs / STUDENT
-            rows.append(Row(f"Sketch2Colab {name}", slug, gen / slug, ev / slug, seed, run, "heun",
-                            opts.student_steps))
+            rows.append(row(f"Sketch2Colab {name}", slug, seed, run, "heun", q, main))
+        if not union:
+            continue
+        for suffix, (value, table) in BASELINE_TRAINING_SETS.items():  # Table S1 (CORE4D test)
+            if table == "S1":
+                for name, stage in baseline_rows(opts).items():
+                    key = f"{_slug(suffix)}/{stage}"
+                    rows.append(row(f"{name} ({suffix})", key, seed, runs / key, *sampler_of(stage), main))
+        joint = _slug("Joint")  # Table S4 (CORE4D test)
+        rows.append(row(f"COLLAGE teacher ({teacher}, Joint)", f"{joint}/{TEACHER}", seed, runs / joint / TEACHER,
+                        opts.teacher_sampler, teacher_steps, main))
+        rows.append(row(f"Sketch2Colab student (Heun-{q}, guided, Joint)", f"{joint}/{STUDENT}", seed,
+                        runs / joint / STUDENT, "heun", q, main))
+    if union:  # Table S2 (InterHuman test)
+        rows.append(row("VQ-VAE reconstruction", RECON, None, p["runs"] / "vqvae", "vqvae", 0, "interhuman"))
+        q = _student_steps(opts, "interhuman")
+        only = _slug("InterHuman-only")
+        for seed in range(opts.seeds):
+            runs = p["runs"] / f"seed-{seed}"
+            for name, stage in baseline_rows(opts).items():
+                key = f"{only}/{stage}"
+                rows.append(row(f"{name} (InterHuman-only)", key, seed, runs / key, *sampler_of(stage), "interhuman"))
+            rows += [row(f"COLLAGE teacher ({teacher}, CORE4D, zero-shot)", TEACHER, seed, runs / TEACHER,
+                         opts.teacher_sampler, teacher_steps, "interhuman"),
+                     row(f"COLLAGE teacher ({teacher}, InterHuman-only)", f"{only}/{TEACHER}", seed,
+                         runs / only / TEACHER, opts.teacher_sampler, teacher_steps, "interhuman"),
+                     row(f"Sketch2Colab student (Heun-{q}, guided, CORE4D, zero-shot)", STUDENT, seed,
+                         runs / STUDENT, "heun", q, "interhuman"),
+                     row(f"Sketch2Colab student (Heun-{q}, guided, InterHuman-only)", f"{only}/{STUDENT}", seed,
+                         runs / only / STUDENT, "heun", q, "interhuman")]
     return rows
 
 
+def _row_tag(opts: ExperimentOptions, row: Row) -> str:
+    """" (seed s)", " (interhuman test, seed s)" ...: what makes a row's step names unique."""
+    parts = [f"{row.dataset} test"] if opts.source == UNION else []
+    parts += [] if row.seed is None else [f"seed {row.seed}"]
+    return f" ({', '.join(parts)})" if parts else ""
+
+
 def sample_and_evaluate_steps(opts: ExperimentOptions) -> list[Step]:
-    """Sampling (or reconstructing) and evaluating every generated row."""
+    """Sampling (or reconstructing) and evaluating every generated row on its dataset's split."""
     from sketch2colab.pipelines import reconstruction
     from sketch2colab.pipelines.energy_trace import write_traces
 
-    p = _layout(opts)
     steps = []
-    evaluator = p["runs"] / "evaluator"
     ablation_sets = sampling_rows(opts)
+    found, main = datasets(opts), main_dataset(opts).source
     for row in generated_rows(opts):
-        tag = "" if row.seed is None else f" (seed {row.seed})"
+        tag, d = _row_tag(opts, row), found[row.dataset]
         if row.key == RECON:
             steps.append(Step(f"reconstruct{tag}", "sample", "encode -> decode the reference clips (VQ-VAE)",
-                              row.generated, call=lambda r=row: reconstruction.run(r.run, p["motion"], r.generated,
-                                                                                      opts.split)))
+                              row.generated, call=lambda r=row, d=d: reconstruction.run(r.run, d.motion, r.generated,
+                                                                                         opts.split)))
         else:
-            argv = ["sample", "--checkpoint", str(row.run), "--storyboard", str(p["storyboard"]), "--out",
-                    str(row.generated), "--split", opts.split, "--sampler", row.sampler, "--seed", str(row.seed),
-                    "--samples-per-clip", str(opts.samples_per_clip), "--device", opts.device]
+            argv = ["sample", "--checkpoint", str(row.run), "--storyboard", str(d.storyboard), "--motion",
+                    str(d.motion), "--out", str(row.generated), "--split", opts.split, "--sampler", row.sampler,
+                    "--seed", str(row.seed), "--samples-per-clip", str(opts.samples_per_clip), "--device", opts.device]
             argv += [] if row.sampler == "ddpm" else ["--steps", str(row.steps)]
             name = row.name[len("Sketch2Colab "):] if row.name.startswith("Sketch2Colab ") else ""
             for item in ablation_sets.get(name, ()):
                 argv += ["--set", item]
             steps.append(Step(f"sample {row.key}{tag}", "sample", f"sample {row.name}", row.generated, argv))
-        if row.key == STUDENT and opts.trace_clips:
+        if row.key == STUDENT and row.dataset == main and opts.trace_clips:
             trace = row.evaluation / TRACE_FILE
             steps.append(Step(f"energy trace {row.key}{tag}", "evaluate",
                               "trace the guidance energies per solver step, guided and unguided", trace,
-                              call=lambda r=row, out=trace: write_traces(
-                                  r.run, p["storyboard"], p["motion"], opts.split, opts.trace_clips, out, r.seed,
+                              call=lambda r=row, d=d, out=trace: write_traces(
+                                  r.run, d.storyboard, d.motion, opts.split, opts.trace_clips, out, r.seed,
                                   opts.device, steps=r.steps),
                               done=lambda r=row, out=trace: _newer(out, r.generated / "meta" / "info.json")))
         steps.append(Step(f"evaluate {row.key}{tag}", "evaluate", f"evaluate {row.name}", row.evaluation,
-                          ["evaluate", "--generated", str(row.generated), "--reference", str(p["motion"]),
-                           "--storyboard", str(p["storyboard"]), "--out", str(row.evaluation), "--split", opts.split,
-                           "--evaluator", str(evaluator), "--label", row.name,
+                          ["evaluate", "--generated", str(row.generated), "--reference", str(d.motion),
+                           "--storyboard", str(d.storyboard), "--out", str(row.evaluation), "--split", opts.split,
+                           "--evaluator", str(evaluator_run(opts, row.dataset)), "--label", row.name,
                            "--seed", str(0 if row.seed is None else row.seed)],
                           done=lambda r=row: _evaluated_after(r)))
     return steps
@@ -458,7 +628,8 @@ def run_experiment(opts: ExperimentOptions) -> int:
         return status
     print(f"[report] tables and plots -> {out / 'report.md'}", flush=True)
     rows = generated_rows(opts)
-    lines = write_plots(rows, _layout(opts)["motion"], opts.split, out)
+    main = main_dataset(opts)
+    lines = write_plots([r for r in rows if r.dataset == main.source], main.motion, opts.split, out)
     timings = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
     text = write_experiment_report(opts, timings, lines)
     print(text.split("## Table S5")[0].strip())

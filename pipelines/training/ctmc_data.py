@@ -86,8 +86,8 @@ def phase_dataset(data: DataConfig, stats: FeatureStats, max_humans: int, max_ob
                   num_states: int, labels: PhaseLabelConfig, truth_root: str = "") -> PhaseClipDataset:
     """The :class:`PhaseClipDataset` of one split (clips of exactly ``data.clip_frames`` frames)."""
     clips, boards = read_split(data, split, True)
-    return PhaseClipDataset(clips, stats, data, max_humans, max_objects, boards, object_boxes(data.motion_dir),
-                            num_states, labels, truth_root)
+    boxes = {name: box for motion_dir, _ in data.folders for name, box in object_boxes(motion_dir).items()}
+    return PhaseClipDataset(clips, stats, data, max_humans, max_objects, boards, boxes, num_states, labels, truth_root)
 
 
 def phase_loader(dataset: PhaseClipDataset, train: TrainConfig, shuffle: bool, rank: int = 0,
