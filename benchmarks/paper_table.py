@@ -20,8 +20,13 @@ config's ``steps`` stay the upper bound, so a short budget stops the cosine sche
 the teacher and Sketch2Anim-INT) and evaluation, which are not capped. The script prints the wall
 and CPU seconds it took (``time.process_time``: the machine may be shared).
 
+``--source union`` runs ``s2c experiment --source union`` instead (both built-in formats, ``--clips``
+sequences each): the report's Tables S1, S2 and S4 are printed too. Each training-set variant
+of a stage trains with that stage's budget (the teacher, CTMC, surrogate and student three times,
+each baseline three times, the evaluator twice), so training takes about 1.9 x ``--minutes``.
+
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/paper_table.py [--minutes 60] [--clock cpu|wall] [--seeds 1]
-[--clips 48] [--out DIR] [--set KEY=VALUE ...] [--report-only]``. Re-running with the same ``--out`` resumes,
+[--clips 48] [--source core4d|union] [--out DIR] [--set KEY=VALUE ...] [--report-only]``. Re-running with the same ``--out`` resumes,
 but a stage its budget stopped before its ``steps`` trains for another budget (the harness's
 ``--resume`` continues to ``steps``); ``--report-only`` reprints an existing run's table and checks.
 """
@@ -96,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu", help="budget clock (default cpu)")
     parser.add_argument("--seeds", type=int, default=1, help="seeds (default 1; the paper's 3 triple the cost)")
     parser.add_argument("--clips", type=int, default=48, help="built-in sequences (default 48)")
+    parser.add_argument("--source", choices=("core4d", "union"), default="core4d",
+                        help="core4d (default) or union: also the training-set Tables S1, S2, S4")
     parser.add_argument("--out", default="", help="experiment folder (default: a temporary one)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--report-only", action="store_true",
@@ -106,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
 
     out = Path(args.out or tempfile.mkdtemp(prefix="paper-table-"))
     command = ["experiment", "--config", "tiny", "--out", str(out), "--seeds", str(args.seeds), "--clips",
-               str(args.clips), "--ablations", "sampling"]
+               str(args.clips), "--ablations", "sampling", "--source", args.source]
     for item in budget_overrides(args.minutes, args.seeds, args.clock) + args.overrides:
         command += ["--set", item]
     if args.report_only:

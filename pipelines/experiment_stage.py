@@ -12,6 +12,8 @@ process (its output goes to ``EXP/logs/<step>.log``) or, for the VQ-VAE reconstr
     evaluate each generated folder with the evaluator                            EXP/eval/[seed-<s>/]<row>
     report                                                                       EXP/report.md, plots/
 
+(``--source union``: data, rows and evaluations per format, under ``<folder>/<format>``; see Datasets.)
+
 What a seed changes: the training seed of the seeded stages (teacher, ctmc, surrogate, student,
 the baselines) and the sampling seed. Data, VQ-VAE, aligner and evaluator are shared by every
 seed (one latent space and one evaluator, so rows and seeds are comparable), and the

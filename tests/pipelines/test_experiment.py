@@ -57,26 +57,21 @@ def experiment_argv(out, raw, *extra: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def experiment(training_chain, tmp_path_factory):
-    """One tiny experiment with the sampling-time ablations: (folder, argv, status, printed)."""
+def experiment(training_chain, interhuman_chain, tmp_path_factory):
+    """One tiny --source union experiment with the sampling-time ablations on the session chains'
+    built-in raw data (``RAW/core4d``: 30 CORE4D-format sequences, ``RAW/interhuman``: 4 InterHuman
+    ones): (folder, argv, status, printed). Table 2 and the ablations are its CORE4D rows; its
+    InterHuman rows and training-set variants fill Tables S1, S2 and S4."""
     out = tmp_path_factory.mktemp("experiment")
-    raw = training_chain["motion"].parent / "raw" / "core4d"  # the session chain's built-in CORE4D data
-    argv = experiment_argv(out, raw, "--ablations", "sampling")
+    raw = out / "raw-links"
+    raw.mkdir()
+    for source, chain in (("core4d", training_chain), ("interhuman", interhuman_chain)):
+        (raw / source).symlink_to(chain["motion"].parent / "raw" / source)
+    argv = experiment_argv(out, raw, "--ablations", "sampling", "--source", "union", "--student-steps-interhuman", "3")
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
         status = main(argv)
     return out, argv, status, printed.getvalue()
-
-
-@pytest.fixture(scope="module")
-def union_experiment(tmp_path_factory):
-    """A tiny --source union experiment on the built-in data of both formats: (folder, status, printed)."""
-    out = tmp_path_factory.mktemp("union_experiment")
-    printed = io.StringIO()
-    with contextlib.redirect_stdout(printed):
-        status = main(experiment_argv(out, None, "--source", "union", "--clips", "10", "--student-steps-interhuman",
-                                      "3", "--trace-clips", "0"))
-    return out, status, printed.getvalue()
 
 
 def _table(report: str, title: str) -> list[list[str]]:
@@ -112,16 +107,12 @@ def test_experiment_writes_every_table_and_column(experiment):
     assert [r[0] for r in _table(report, "Table S7")[1:]] == ["3 (A/C/H)", "3 (A/C/H) w/o π-gate"]
     further = _table(report, "Further figures")[0]
     assert {"Diversity →", "MModality ↑", "FMD ↓", "Contact F1 ↑"} <= set(further)
-    assert "Rows not run: " in report and "; w/o CTMC (retrains the student" in report  # listed, not missing
-    for name in BASELINES:  # Tables S1 / S2 need a second dataset
-        assert f"{name} (CORE4D-only) (Table S1: with one dataset it equals the main row (core4d = that dataset); " \
-               f"this experiment ingests one dataset (core4d): run with --source union)" in report
-        assert f"{name} (InterHuman-only) (Table S2: trains {name} on interhuman data; this" in report
-    assert "RetrievAdapt and Sketch2Anim-INT: trained on this experiment's one dataset (core4d" in report
+    assert "Rows not run: w/o CTMC (retrains the student" in report  # listed, not missing
+    assert "RetrievAdapt and Sketch2Anim-INT in Table 2: trained on the CORE4D + InterHuman union" in report
     assert (out / "plots" / "error_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "plots" / "energy_trace.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "![energy vs solver step](plots/energy_trace.png) — the guided student against itself unguided" in report
-    traces = json.loads((out / "eval" / "seed-0" / "student" / "energy_trace.json").read_text())
+    traces = json.loads((out / "eval" / "core4d" / "seed-0" / "student" / "energy_trace.json").read_text())
     assert set(traces) == {"guided", "unguided"} and traces["unguided"]["overrides"][-2:] == list(UNGUIDED)
     for trace in traces.values():  # --student-steps 2: the states at t = 1 and t = 1/2, per traced clip
         assert trace["steps"] == 2 and trace["t"] == [1.0, 0.5] and 1 <= len(trace["clip_ids"]) <= 4
@@ -136,7 +127,8 @@ def test_experiment_writes_every_table_and_column(experiment):
 def test_experiment_prints_one_progress_line_per_stage(experiment):
     out, _, _, printed = experiment
     lines = [line for line in printed.splitlines() if re.match(r"\[\d+/\d+\] ", line)]
-    plan = build_plan(ExperimentOptions(config="tiny", out=out, seeds=1, ablations="sampling", raw="x"))
+    plan = build_plan(ExperimentOptions(config="tiny", out=out, seeds=1, ablations="sampling", source="union",
+                                        raw=str(out / "raw-links"), student_steps_interhuman=3))
     assert len(lines) == len(plan)
     assert all(" -> " in line and re.search(r"elapsed \d+ s\)$", line) for line in lines)
     timings = json.loads((out / "timings.json").read_text())
@@ -146,28 +138,29 @@ def test_experiment_prints_one_progress_line_per_stage(experiment):
 def test_baseline_rows_sample_the_test_split_with_their_own_runs(experiment):
     out = experiment[0]
     seed = out / "runs" / "seed-0"
-    refs = {c.clip_id for c in load_motion_folder(out / "motion", "test")}
+    refs = {c.clip_id for c in load_motion_folder(out / "motion" / "core4d", "test")}
     for stage, made in (("sketch2anim-int", ("ddim", 2)), ("retrieval-adapt", ("ddim", 5))):
         info = json.loads((harness.latest_checkpoint(seed / stage) / "config.json").read_text())
         assert info["stage"] == stage and info["train"]["steps"] == 2 and info["train"]["seed"] == 0
         teacher = json.loads((harness.latest_checkpoint(seed / "teacher") / "config.json").read_text())
         assert all(info[k] == teacher[k] for k in ("vqvae_fingerprint", "align_fingerprint"))  # the shared runs
-        folder = out / "generated" / "seed-0" / stage
+        folder = out / "generated" / "core4d" / "seed-0" / stage
         records = list(load_generation_records(folder))
         assert {(r.sampler, r.steps) for r in records} == {made}
         assert sorted(r.reference_clip_id for r in records) == sorted(refs)
         assert all(np.isfinite(c.positions).all() for c in load_motion_folder(folder, "test"))
-        metrics = json.loads((out / "eval" / "seed-0" / stage / "metrics.json").read_text())["aggregate"]
+        metrics = json.loads((out / "eval" / "core4d" / "seed-0" / stage / "metrics.json").read_text())["aggregate"]
         name = next(n for n, s in BASELINES.items() if s == stage)
         assert np.isfinite(metrics[name]["key_2d"]) and np.isfinite(metrics[name]["traj_2d"])
     backbone = json.loads((harness.latest_checkpoint(seed / "sketch2anim-int") / "config.json").read_text())
-    assert backbone["backbone_checkpoint"] == str(harness.latest_checkpoint(seed / "teacher").resolve())
+    # Table 2's Sketch2Anim-INT is trained on the union: its frozen backbone is the Joint teacher
+    assert backbone["backbone_checkpoint"] == str(harness.latest_checkpoint(seed / "joint" / "teacher").resolve())
 
 
-def test_the_reconstruction_row_is_a_generated_folder_of_the_test_clips(experiment, training_chain):
+def test_the_reconstruction_row_is_a_generated_folder_of_the_test_clips(experiment):
     out = experiment[0]
-    folder = out / "generated" / "vqvae-reconstruction"
-    refs = {c.clip_id: c for c in load_motion_folder(out / "motion", "test")}
+    folder = out / "generated" / "core4d" / "vqvae-reconstruction"
+    refs = {c.clip_id: c for c in load_motion_folder(out / "motion" / "core4d", "test")}
     clips = list(load_motion_folder(folder, "test"))
     assert sorted(c.clip_id.split("#")[0] for c in clips) == sorted(refs)
     for clip in clips:
@@ -181,7 +174,7 @@ def test_sampling_ablations_are_recorded_in_the_generated_folders(experiment):
     for name, sets in SAMPLING_ABLATIONS.items():
         if sets is None:
             continue
-        matches = [p for p in (out / "generated" / "seed-0").iterdir() if p.name.startswith("student-")]
+        matches = [p for p in (out / "generated" / "core4d" / "seed-0").iterdir() if p.name.startswith("student-")]
         info = [json.loads((p / "meta" / "info.json").read_text())["config"]["sample"]["overrides"] for p in matches]
         assert list(sets) in info, name
     for sets in (*(s for s in SAMPLING_ABLATIONS.values() if s), *RETRAIN_ABLATIONS.values()):
@@ -193,7 +186,7 @@ def test_sampling_ablations_are_recorded_in_the_generated_folders(experiment):
 
 def test_experiment_rerun_resumes_without_redoing_work(experiment, capsys):
     out, argv, _, _ = experiment
-    folders = [out / "generated" / "seed-0" / row for row in ("student", *BASELINES.values())]
+    folders = [out / "generated" / "core4d" / "seed-0" / row for row in ("student", *BASELINES.values())]
     shards = {p: p.read_bytes() for f in folders for p in list_shards(f)}
     assert main(argv) == 0
     printed = capsys.readouterr().out
@@ -365,8 +358,8 @@ def test_one_dataset_lists_the_training_set_rows_as_not_run_and_union_makes_them
         ExperimentOptions(source="both")
 
 
-def test_union_experiment_reports_the_training_set_tables(union_experiment):
-    out, status, printed = union_experiment
+def test_union_experiment_reports_the_training_set_tables(experiment):
+    out, _, status, printed = experiment
     assert status == 0, printed
     report = (out / "report.md").read_text()
     assert [r[0] for r in _table(report, "Table 2")[1:]] == [
@@ -393,8 +386,8 @@ def test_union_experiment_reports_the_training_set_tables(union_experiment):
     assert "COLLAGE teacher (DDIM-2, InterHuman-only) [InterHuman test]" in summary
 
 
-def test_union_rows_are_trained_on_and_sampled_from_their_datasets(union_experiment):
-    out = union_experiment[0]
+def test_union_rows_are_trained_on_and_sampled_from_their_datasets(experiment):
+    out = experiment[0]
     runs = out / "runs" / "seed-0"
 
     def config(run):
