@@ -12,6 +12,18 @@ entity distances (``models/denoiser/distances``). Sampling: ancestral DDPM over 
 steps (the paper's teacher sampler) or DDIM-K, with CFG ω (default 1.6); the PF velocity of
 Eq. (S7) for distillation (:meth:`DiffusionTeacher.pf_velocity`).
 
+Optional foot-contact term (not in the paper; ``teacher.foot_contact_weight``, 0 = off, the
+paper's loss): λ_foot · mean_b ᾱ_τ L_foot(D(ẑ_0)), with L_foot the foot-contact loss of MDM
+(Tevet et al. 2023, Eq. 4's L_foot): the squared per-frame displacement of the contact joints
+(ankles, feet) of the decoded clean estimate, over the frames where the ground-truth clip has
+them in contact (its contact feature: low and slow, ``models/features.py``). ᾱ_τ weights it
+towards the data end, where the decode of ẑ_0 is a motion (as Sketch2Anim-INT's decoded losses
+are weighted), and only the clips of a batch with ᾱ_τ >= ``foot_min_alpha_bar`` are decoded
+for it (the others count 0; 0 decodes every clip): the decode and its backward are most of the
+term's cost. Why it exists: a teacher trained on the ε-loss alone for minutes glides — the
+root follows the storyboard's trajectory while the feet slide (``benchmarks/teacher_fit.py``
+measures foot-skate against the VQ-VAE reconstruction's).
+
 Notation: ``z0`` -> z_0 (standardised encoding of the clip, Eq. S2), ``tau`` -> τ,
 ``cond`` -> C (lifted storyboard), ``entity_mask`` -> the present entity slots.
 """
@@ -26,6 +38,7 @@ from torch import nn
 from sketch2colab.models.denoiser import Conditions, DenoiserConfig, LatentUNet, classifier_free_guidance
 from sketch2colab.models.denoiser.distances import distances_from_estimate
 from sketch2colab.models.diffusion import VPConfig, VPSchedule, ddim_sample, ddpm_sample
+from sketch2colab.models.features import CONTACT_JOINTS
 
 Decode = Callable[[torch.Tensor, torch.Tensor], dict]
 TAU_MIN = 1e-3  # training draws τ ~ U(TAU_MIN, 1): ᾱ at τ -> 0 makes ε unidentifiable
@@ -35,6 +48,23 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, entity_mask: torch.Tens
     """Mean squared error over present slots: pred/target (B, T, V, d), entity_mask (B, V)."""
     w = entity_mask[:, None, :, None].to(pred.dtype).expand_as(pred)
     return ((pred - target).square() * w).sum() / w.sum().clamp_min(1.0)
+
+
+def foot_contact_loss(positions: torch.Tensor, contacts: torch.Tensor, human_mask: torch.Tensor) -> torch.Tensor:
+    """MDM's L_foot per clip (module docstring): mean over contact entries of ‖p_{n+1,j} − p_{n,j}‖².
+
+    Args:
+        positions: (B, H, N, 22, 3) decoded joints, metres.
+        contacts: (B, H, N, 4) ground-truth contacts (0 / 1) of ``features.CONTACT_JOINTS``.
+        human_mask: (B, H) present humans.
+
+    Returns:
+        (B,) m² per frame², 0 (with a gradient) for a clip without contact.
+    """
+    feet = positions[:, :, :, list(CONTACT_JOINTS)]  # (B, H, N, 4, 3)
+    step = (feet[:, :, 1:] - feet[:, :, :-1]).square().sum(-1)  # (B, H, N-1, 4)
+    active = contacts[:, :, :-1].to(step.dtype) * human_mask[:, :, None, None].to(step.dtype)
+    return (step * active).flatten(1).sum(1) / active.flatten(1).sum(1).clamp_min(1.0)
 
 
 def per_clip_normal(shape: Sequence[int], generators: Sequence[torch.Generator],
@@ -88,15 +118,19 @@ class DiffusionTeacher(nn.Module):
         return self.schedule.pf_velocity(z, tau, self.guided_eps(z, tau, cond, entity_mask, distances, weight))
 
     def loss(self, z0: torch.Tensor, cond: Conditions, entity_mask: torch.Tensor, decode: Decode,
-             generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+             generator: torch.Generator | None = None, foot_contacts: torch.Tensor | None = None,
+             foot_weight: float = 0.0, foot_min_alpha_bar: float = 0.0) -> tuple[torch.Tensor, dict[str, float]]:
         """ε-prediction loss with CFG dropout and self-conditioned distances (module docstring).
 
         Args:
             z0: (B, T, V, d) standardised latents of the clips.
             cond: their lifted storyboards.
             entity_mask: (B, V).
-            decode: the frozen decoder's ``decode`` (for self-conditioning).
+            decode: the frozen decoder's ``decode`` (for self-conditioning and the foot term).
             generator: optional torch generator (tests); the harness seeds the global one.
+            foot_contacts: (B, H, N, 4) the clips' foot contacts, needed when ``foot_weight`` > 0.
+            foot_weight: λ_foot of the optional foot-contact term (module docstring; 0 = off).
+            foot_min_alpha_bar: the term decodes only clips with ᾱ_τ at least this (0: all).
         """
         b, device = z0.shape[0], z0.device
         rand = lambda *s: torch.rand(*s, generator=generator, device="cpu").to(device)  # noqa: E731
@@ -115,6 +149,20 @@ class DiffusionTeacher(nn.Module):
         loss = masked_mse(*self.schedule.prediction_loss(z_tau, out, z0, noise, tau), entity_mask)
         parts = {f"{self.schedule.config.loss}_mse": float(loss.detach()),
                  "self_conditioned": float(distances is not None)}
+        if foot_weight > 0:
+            if foot_contacts is None:
+                raise ValueError("foot_weight > 0 needs the clips' foot_contacts")
+            ab = self.schedule.alpha_bar(tau)
+            near = (ab >= foot_min_alpha_bar).nonzero()[:, 0]  # only these clips are decoded
+            foot = z0.new_zeros(b)
+            if near.numel():
+                z0_hat = self.schedule.predict_z0(z_tau[near], self.schedule.eps_from_prediction(
+                    z_tau[near], out[near], tau[near]), tau[near])
+                positions = decode(z0_hat.float(), entity_mask[near])["positions"]
+                foot = foot.index_put((near,), foot_contact_loss(positions, foot_contacts[near],
+                                                                 entity_mask[near, :positions.shape[1]]).to(foot))
+            loss = loss + foot_weight * (ab.to(foot.dtype) * foot).mean()
+            parts["foot_contact"] = float(foot.detach()[near].mean()) if near.numel() else 0.0
         return loss, parts
 
     @torch.no_grad()

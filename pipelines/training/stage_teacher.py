@@ -23,10 +23,12 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
+from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.models.denoiser import DenoiserConfig, build_conditions
 from sketch2colab.models.evaluator_text import TextEmbeddingCache
 from sketch2colab.models.diffusion import VPConfig
+from sketch2colab.models.features import HUMAN_CONTACT
 from sketch2colab.models.teacher import DiffusionTeacher, masked_mse
 from sketch2colab.pipelines.config import config_to_dict
 from sketch2colab.pipelines.training.data import DataConfig
@@ -47,6 +49,13 @@ class TeacherStageConfig:
     vqvae_checkpoint: str = "runs/tiny/vqvae"
     align_checkpoint: str = "runs/tiny/align"
     oracle_conditions: bool = False
+    foot_contact_weight: float = 0.0
+    foot_min_alpha_bar: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.foot_contact_weight < 0 or not 0.0 <= self.foot_min_alpha_bar <= 1.0:
+            raise ConfigError(f"teacher.foot_contact_weight must be >= 0 and foot_min_alpha_bar in [0, 1], got "
+                              f"{self.foot_contact_weight}, {self.foot_min_alpha_bar}")
 
 
 def build_teacher(cfg: TeacherStageConfig, frozen: FrozenInputs) -> DiffusionTeacher:
@@ -86,7 +95,14 @@ class TeacherStage:
 
     def train_step(self, model: nn.Module, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
         z0, cond = self._inputs(batch, batch["features"].device)
-        return _unwrap(model).loss(z0, cond, batch["entity_mask"], self.frozen.decoder.decode)
+        weight = self.config.foot_contact_weight
+        contacts = None
+        if weight > 0:  # the contact channels stay 0 / 1 under the feature normalisation
+            h = self.frozen.decoder.config.max_humans
+            contacts = batch["features"][:, :h, :, HUMAN_CONTACT].float()
+        return _unwrap(model).loss(z0, cond, batch["entity_mask"], self.frozen.decoder.decode,
+                                   foot_contacts=contacts, foot_weight=weight,
+                                   foot_min_alpha_bar=self.config.foot_min_alpha_bar)
 
     @torch.no_grad()
     def evaluate(self, model: nn.Module, loader: DataLoader) -> dict[str, float]:
@@ -104,7 +120,8 @@ class TeacherStage:
             "stage": self.name, "model": config_to_dict(self.config.model),
             "diffusion": config_to_dict(self.config.diffusion), "data": config_to_dict(self.data),
             "train": config_to_dict(self.train), "oracle_conditions": self.config.oracle_conditions,
-            **self.frozen.describe()})
+            "foot_contact_weight": self.config.foot_contact_weight,
+            "foot_min_alpha_bar": self.config.foot_min_alpha_bar, **self.frozen.describe()})
 
 
 def eps_mse_own_shuffled_none(net: nn.Module, loader: DataLoader, inputs, none_key: str = "eps_mse_uncond"

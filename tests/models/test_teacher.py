@@ -8,7 +8,8 @@ import torch
 from sketch2colab.models.denoiser import DenoiserConfig
 from sketch2colab.datasets.errors import ConfigError
 from sketch2colab.models.diffusion import VPConfig, VPSchedule
-from sketch2colab.models.teacher import DiffusionTeacher, masked_mse, per_clip_normal
+from sketch2colab.models.features import CONTACT_JOINTS
+from sketch2colab.models.teacher import DiffusionTeacher, foot_contact_loss, masked_mse, per_clip_normal
 
 from generation_factories import D_LAT, EMB, H, O, SIL, SMALL, T, fake_decode, make_conditions
 
@@ -71,6 +72,59 @@ def test_v_prediction_teacher_trains_on_v_and_gives_eps():
     loss, parts = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(5))
     assert float(loss.detach()) == pytest.approx(float(((eps - noise) ** 2).mean()), rel=1e-5)
     assert set(parts) == {"eps_mse", "self_conditioned"}
+
+
+def test_foot_contact_loss_hand_case():
+    """MDM's L_foot: one foot joint moves 0.1 m between frames 0 and 1 and 0.3 m between 1 and 2, in
+    contact at frames 0 and 2; frame 2 is the last (no step after it), so only frame 0's step
+    counts: 0.1² over 1 entry. The absent human's motion and contacts count for nothing."""
+    pos = torch.zeros(1, 2, 3, 22, 3)
+    j = CONTACT_JOINTS[2]
+    pos[0, 0, 1, j, 0], pos[0, 0, 2, j, 0] = 0.1, 0.4
+    pos[0, 1, :, j, 0] = torch.tensor([0.0, 5.0, 9.0])  # human 1 moves a lot but is absent
+    contacts = torch.zeros(1, 2, 3, 4)
+    contacts[0, 0, [0, 2], 2] = 1.0
+    contacts[0, 1] = 1.0
+    loss = foot_contact_loss(pos, contacts, torch.tensor([[True, False]]))
+    assert float(loss) == pytest.approx(0.01)
+    contacts[0, 0, 1, 2] = 1.0  # frame 1's step (0.3 m) now counts too: (0.01 + 0.09) / 2
+    assert float(foot_contact_loss(pos, contacts, torch.tensor([[True, False]]))) == pytest.approx(0.05)
+    none = foot_contact_loss(pos.requires_grad_(True), torch.zeros(1, 2, 3, 4), torch.ones(1, 2, dtype=torch.bool))
+    assert float(none.detach()) == 0.0 and torch.autograd.grad(none.sum(), pos)[0].abs().sum() == 0
+
+
+def test_the_foot_term_adds_alpha_bar_weighted_l_foot_of_the_clean_estimate():
+    """foot_weight 0: the loss is the paper's, bit for bit; > 0: plus λ mean_b ᾱ_τ L_foot(D(ẑ_0)) with
+    the same draws, L_foot taken 0 for clips with ᾱ_τ below foot_min_alpha_bar; it needs the contacts."""
+    teacher = make_teacher(cond_dropout=0.0, self_condition=0.0)
+    for p in teacher.net.parameters():
+        p.data.add_(0.05 * torch.randn_like(p))
+    z0, mask, cond = torch.randn(2, T, H + O, D_LAT), torch.ones(2, H + O, dtype=torch.bool), make_conditions()
+    contacts = (torch.rand(2, H, 4 * T, 4, generator=torch.Generator().manual_seed(1)) > 0.5).float()
+    plain, parts = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(3))
+    off, _ = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(3), contacts, 0.0)
+    assert torch.equal(plain, off) and "foot_contact" not in parts
+    on, parts = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(3), contacts, 2.0, 0.5)
+    g = torch.Generator().manual_seed(3)  # replay: dropout, τ, noise, self-conditioning draw
+    torch.rand(2, generator=g)
+    tau = 1e-3 + (1 - 1e-3) * torch.rand(2, generator=g)
+    noise = torch.randn(z0.shape, generator=g)
+    s = teacher.schedule
+    z_tau = s.add_noise(z0, noise, tau).float()
+    with torch.no_grad():
+        z0_hat = s.predict_z0(z_tau, teacher.eps(z_tau, tau, cond, mask), tau)
+    ab = s.alpha_bar(tau).float()
+    near = ab >= 0.5
+    assert near.any() and not near.all()  # this draw has one clip on each side of the cut
+    foot = foot_contact_loss(fake_decode(z0_hat, mask)["positions"], contacts, mask[:, :H]) * near
+    expected = plain + 2.0 * (ab * foot).mean()
+    assert float(on.detach()) == pytest.approx(float(expected.detach()), rel=1e-5) and float(foot.sum()) > 0
+    assert parts["foot_contact"] == pytest.approx(float(foot[near].mean()), rel=1e-5)
+    every, _ = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(3), contacts, 2.0, 0.0)
+    all_feet = foot_contact_loss(fake_decode(z0_hat, mask)["positions"], contacts, mask[:, :H])
+    assert float(every.detach()) == pytest.approx(float((plain + 2.0 * (ab * all_feet).mean()).detach()), rel=1e-5)
+    with pytest.raises(ValueError, match="foot_contacts"):
+        teacher.loss(z0, cond, mask, fake_decode, None, None, 1.0)
 
 
 def test_samples_are_seeded_per_clip_whatever_the_batch():
