@@ -19,6 +19,15 @@ def make_teacher(seed: int = 0, **overrides) -> DiffusionTeacher:
     return DiffusionTeacher(DenoiserConfig(**{**SMALL, **overrides}), VPConfig(), D_LAT, H, O, SIL, EMB)
 
 
+def replay_draws(teacher: DiffusionTeacher, z0: torch.Tensor, seed: int):
+    """(τ, ε, z_τ) that ``teacher.loss`` draws from a generator seeded ``seed`` (after the dropout draw)."""
+    g = torch.Generator().manual_seed(seed)
+    torch.rand(z0.shape[0], generator=g)  # condition dropout
+    tau = 1e-3 + (1 - 1e-3) * torch.rand(z0.shape[0], generator=g)
+    noise = torch.randn(z0.shape, generator=g)
+    return tau, noise, teacher.schedule.add_noise(z0, noise, tau).float()
+
+
 def test_masked_mse_averages_present_slots_only():
     pred, target = torch.zeros(1, 2, 3, 4), torch.zeros(1, 2, 3, 4)
     pred[:, :, 0] = 2.0  # error 4 on every entry of slot 0
@@ -55,12 +64,8 @@ def test_v_prediction_teacher_trains_on_v_and_gives_eps():
         p.data.add_(0.05 * torch.randn_like(p))
     z0, mask, cond = torch.randn(2, T, H + O, D_LAT), torch.ones(2, H + O, dtype=torch.bool), make_conditions()
     loss, parts = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(5))
-    g = torch.Generator().manual_seed(5)  # replay the loss's draws: dropout, τ, noise, self-conditioning
-    torch.rand(2, generator=g)
-    tau = 1e-3 + (1 - 1e-3) * torch.rand(2, generator=g)
-    noise = torch.randn(z0.shape, generator=g)
+    tau, noise, z_tau = replay_draws(teacher, z0, 5)
     s = teacher.schedule
-    z_tau = s.add_noise(z0, noise, tau).float()
     with torch.no_grad():
         out = teacher.prediction(z_tau, tau, cond, mask)
         eps = teacher.eps(z_tau, tau, cond, mask)
@@ -105,12 +110,8 @@ def test_the_foot_term_adds_alpha_bar_weighted_l_foot_of_the_clean_estimate():
     off, _ = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(3), contacts, 0.0)
     assert torch.equal(plain, off) and "foot_contact" not in parts
     on, parts = teacher.loss(z0, cond, mask, fake_decode, torch.Generator().manual_seed(3), contacts, 2.0, 0.5)
-    g = torch.Generator().manual_seed(3)  # replay: dropout, τ, noise, self-conditioning draw
-    torch.rand(2, generator=g)
-    tau = 1e-3 + (1 - 1e-3) * torch.rand(2, generator=g)
-    noise = torch.randn(z0.shape, generator=g)
+    tau, noise, z_tau = replay_draws(teacher, z0, 3)
     s = teacher.schedule
-    z_tau = s.add_noise(z0, noise, tau).float()
     with torch.no_grad():
         z0_hat = s.predict_z0(z_tau, teacher.eps(z_tau, tau, cond, mask), tau)
     ab = s.alpha_bar(tau).float()
