@@ -14,7 +14,7 @@ Eq. (S7) for distillation (:meth:`DiffusionTeacher.pf_velocity`).
 
 Optional foot-contact term (not in the paper; ``teacher.foot_contact_weight``, 0 = off, the
 paper's loss): λ_foot · mean_b ᾱ_τ L_foot(D(ẑ_0)), with L_foot the foot-contact loss of MDM
-(Tevet et al. 2023, Eq. 4's L_foot): the squared per-frame displacement of the contact joints
+(Tevet et al. 2023, "Human Motion Diffusion Model"): the squared per-frame displacement of the contact joints
 (ankles, feet) of the decoded clean estimate, over the frames where the ground-truth clip has
 them in contact (its contact feature: low and slow, ``models/features.py``). ᾱ_τ weights it
 towards the data end, where the decode of ẑ_0 is a motion (as Sketch2Anim-INT's decoded losses
