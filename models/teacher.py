@@ -153,16 +153,15 @@ class DiffusionTeacher(nn.Module):
             if foot_contacts is None:
                 raise ValueError("foot_weight > 0 needs the clips' foot_contacts")
             ab = self.schedule.alpha_bar(tau)
-            near = (ab >= foot_min_alpha_bar).nonzero()[:, 0]  # only these clips are decoded
-            foot = z0.new_zeros(b)
+            near = (ab >= foot_min_alpha_bar).nonzero()[:, 0]  # only these clips are decoded; the others count 0
+            parts["foot_contact"] = 0.0
             if near.numel():
                 z0_hat = self.schedule.predict_z0(z_tau[near], self.schedule.eps_from_prediction(
                     z_tau[near], out[near], tau[near]), tau[near])
                 positions = decode(z0_hat.float(), entity_mask[near])["positions"]
-                foot = foot.index_put((near,), foot_contact_loss(positions, foot_contacts[near],
-                                                                 entity_mask[near, :positions.shape[1]]).to(foot))
-            loss = loss + foot_weight * (ab.to(foot.dtype) * foot).mean()
-            parts["foot_contact"] = float(foot.detach()[near].mean()) if near.numel() else 0.0
+                foot = foot_contact_loss(positions, foot_contacts[near], entity_mask[near, :positions.shape[1]])
+                loss = loss + foot_weight * (ab[near].to(foot.dtype) * foot).sum() / b  # the batch mean
+                parts["foot_contact"] = float(foot.detach().mean())
         return loss, parts
 
     @torch.no_grad()

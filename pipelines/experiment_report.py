@@ -23,7 +23,8 @@ from sketch2colab.datasets.shard_folder import atomic_write_json
 from sketch2colab.pipelines.evaluation.evaluate_stage import protocol_notes
 from sketch2colab.pipelines.evaluation.report import COLUMNS, EXTRA_COLUMNS, Value, markdown_table, write_csv
 from sketch2colab.pipelines.experiment_stage import (BASELINES, RECON, STUDENT, TEACHER, UNION, ExperimentOptions, Row,
-                                                     generated_rows, main_dataset, not_run_rows)
+                                                     generated_rows, main_dataset, not_run_rows,
+                                                     variant_key)
 
 GROUND_TRUTH = "ground truth"
 # Table 2 / S6 rows: row key -> the training stage whose wall / CPU seconds Table S6 shows (a
@@ -68,7 +69,7 @@ def _aggregate(row: Row) -> tuple[dict, dict] | None:
 
 
 def collect(opts: ExperimentOptions, dataset: str | None = None) -> tuple[dict[str, list[dict]], list[Row]]:
-    """Per row name, the aggregate figures of each evaluated seed (ground truth first); and the rows
+    """Per row name, the aggregate figures of each evaluated seed (ground truth first), and the rows,
     of the rows sampled on ``dataset``'s split (default: the main dataset's)."""
     dataset = dataset or main_dataset(opts).source
     rows = [r for r in generated_rows(opts) if r.dataset == dataset]
@@ -158,18 +159,21 @@ def training_set_tables(opts: ExperimentOptions, summary: Mapping[str, Mapping[s
     per_row = collect(opts, "interhuman")[0]
     ih = {name: summarize(values) for name, values in per_row.items()}
     recon = next((r.name for r in rows if r.key == RECON), "")
-    s1 = [GROUND_TRUTH, recon, *(r.name for r in rows if r.name.endswith("(CORE4D-only)")), teacher, student]
-    s4 = [GROUND_TRUTH, teacher, *(r.name for r in rows if r.key == f"joint/{TEACHER}"), student,
-          *(r.name for r in rows if r.key == f"joint/{STUDENT}")]
-    empty = "(no row of this table was evaluated)"
+    named = {r.key: r.name for r in rows}
+    s1 = [GROUND_TRUTH, recon, *(named.get(variant_key("CORE4D-only", s), "") for s in BASELINES.values()),
+          teacher, student]
+    s4 = [GROUND_TRUTH, teacher, named.get(variant_key("Joint", TEACHER), ""), student,
+          named.get(variant_key("Joint", STUDENT), "")]
+
+    def table(rows_of: Mapping[str, Mapping[str, Value]]) -> str:  # more than the ground truth, or a line
+        return markdown_table(rows_of, COLUMNS) if len(rows_of) > 1 else "(no row of this table was evaluated)"
+
     return [
-        "## Table S1: CORE4D test, CORE4D-only training\n\n" + (markdown_table(_pick(summary, s1), COLUMNS)
-                                                               if len(_pick(summary, s1)) > 1 else empty),
-        "## Table S2: InterHuman test\n\n" + (markdown_table(ih, COLUMNS) if len(ih) > 1 else empty)
+        "## Table S1: CORE4D test, CORE4D-only training\n\n" + table(_pick(summary, s1)),
+        "## Table S2: InterHuman test\n\n" + table(ih)
         + "\n\nCORE4D, zero-shot: trained on CORE4D only; InterHuman-only: trained on InterHuman only (the baselines "
           "too). Object and anchor columns do not apply (no objects).",
-        "## Table S4: joint CORE4D + InterHuman training (CORE4D test)\n\n"
-        + (markdown_table(_pick(summary, s4), COLUMNS) if len(_pick(summary, s4)) > 1 else empty),
+        "## Table S4: joint CORE4D + InterHuman training (CORE4D test)\n\n" + table(_pick(summary, s4)),
     ], per_row
 
 

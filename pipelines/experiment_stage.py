@@ -193,7 +193,7 @@ class Step:
 class Row:
     """A generated row: its table name, generated folder, evaluation folder, seed (None: seed-free),
     the run it samples (or the VQ-VAE run), sampler and steps, and the dataset whose split it is
-    sampled on and scored against ("": the experiment's one dataset)."""
+    sampled on and scored against (its format; rows built by hand may leave it "")."""
 
     name: str
     key: str
@@ -349,6 +349,12 @@ def _ctmc_states(opts: ExperimentOptions, ctmc_sets: Sequence[str] = ()) -> int:
     return load_experiment(opts.config, [*opts.overrides, *ctmc_sets]).ctmc.model.num_states
 
 
+def variant_key(suffix: str, stage: str) -> str:
+    """A training-set variant's run folder under ``runs/seed-<s>/`` and its row key: ``<slug>/<stage>``
+    (``variant_key("InterHuman-only", "teacher")`` -> ``interhuman-only/teacher``)."""
+    return f"{_slug(suffix)}/{stage}"
+
+
 def ours_variants(opts: ExperimentOptions) -> dict[str, str]:
     """Run sub-folder ("" = Table 2's runs) -> training set of the teacher, CTMC, surrogate and student."""
     if opts.source != UNION:
@@ -471,33 +477,31 @@ def generated_rows(opts: ExperimentOptions) -> list[Row]:
             rows.append(row(f"Sketch2Colab {name}", slug, seed, run, "heun", q, main))
         if not union:
             continue
-        for suffix, (value, table) in BASELINE_TRAINING_SETS.items():  # Table S1 (CORE4D test)
-            if table == "S1":
-                for name, stage in baseline_rows(opts).items():
-                    key = f"{_slug(suffix)}/{stage}"
-                    rows.append(row(f"{name} ({suffix})", key, seed, runs / key, *sampler_of(stage), main))
-        joint = _slug("Joint")  # Table S4 (CORE4D test)
-        rows.append(row(f"COLLAGE teacher ({teacher}, Joint)", f"{joint}/{TEACHER}", seed, runs / joint / TEACHER,
-                        opts.teacher_sampler, teacher_steps, main))
-        rows.append(row(f"Sketch2Colab student (Heun-{q}, guided, Joint)", f"{joint}/{STUDENT}", seed,
-                        runs / joint / STUDENT, "heun", q, main))
+        for name, stage in baseline_rows(opts).items():  # Table S1 (CORE4D test)
+            key = variant_key("CORE4D-only", stage)
+            rows.append(row(f"{name} (CORE4D-only)", key, seed, runs / key, *sampler_of(stage), main))
+        key = variant_key("Joint", TEACHER)  # Table S4 (CORE4D test)
+        rows.append(row(f"COLLAGE teacher ({teacher}, Joint)", key, seed, runs / key, opts.teacher_sampler,
+                        teacher_steps, main))
+        key = variant_key("Joint", STUDENT)
+        rows.append(row(f"Sketch2Colab student (Heun-{q}, guided, Joint)", key, seed, runs / key, "heun", q, main))
     if union:  # Table S2 (InterHuman test)
         rows.append(row("VQ-VAE reconstruction", RECON, None, p["runs"] / "vqvae", "vqvae", 0, "interhuman"))
         q = _student_steps(opts, "interhuman")
-        only = _slug("InterHuman-only")
         for seed in range(opts.seeds):
             runs = p["runs"] / f"seed-{seed}"
             for name, stage in baseline_rows(opts).items():
-                key = f"{only}/{stage}"
+                key = variant_key("InterHuman-only", stage)
                 rows.append(row(f"{name} (InterHuman-only)", key, seed, runs / key, *sampler_of(stage), "interhuman"))
+            teacher_only, student_only = (variant_key("InterHuman-only", stage) for stage in (TEACHER, STUDENT))
             rows += [row(f"COLLAGE teacher ({teacher}, CORE4D, zero-shot)", TEACHER, seed, runs / TEACHER,
                          opts.teacher_sampler, teacher_steps, "interhuman"),
-                     row(f"COLLAGE teacher ({teacher}, InterHuman-only)", f"{only}/{TEACHER}", seed,
-                         runs / only / TEACHER, opts.teacher_sampler, teacher_steps, "interhuman"),
+                     row(f"COLLAGE teacher ({teacher}, InterHuman-only)", teacher_only, seed, runs / teacher_only,
+                         opts.teacher_sampler, teacher_steps, "interhuman"),
                      row(f"Sketch2Colab student (Heun-{q}, guided, CORE4D, zero-shot)", STUDENT, seed,
                          runs / STUDENT, "heun", q, "interhuman"),
-                     row(f"Sketch2Colab student (Heun-{q}, guided, InterHuman-only)", f"{only}/{STUDENT}", seed,
-                         runs / only / STUDENT, "heun", q, "interhuman")]
+                     row(f"Sketch2Colab student (Heun-{q}, guided, InterHuman-only)", student_only, seed,
+                         runs / student_only, "heun", q, "interhuman")]
     return rows
 
 

@@ -78,10 +78,13 @@ def floor_yaw(source: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) 
     Returns:
         (B,) yaw; 0 where the points carry no direction (all weights 0 or all points coincide).
     """
-    w = weight.to(source.dtype)
+    w = weight.to(source.dtype)[..., None]  # (B, M, 1)
     total = w.sum(1, keepdim=True).clamp_min(1e-12)
-    p = source[..., [0, 2]] - ((source[..., [0, 2]] * w[..., None]).sum(1, keepdim=True) / total[..., None])
-    q = target[..., [0, 2]] - ((target[..., [0, 2]] * w[..., None]).sum(1, keepdim=True) / total[..., None])
+
+    def centred(x: torch.Tensor) -> torch.Tensor:  # (x, z) about the weighted mean, (B, M, 2)
+        return x[..., [0, 2]] - (x[..., [0, 2]] * w).sum(1, keepdim=True) / total
+
+    p, q, w = centred(source), centred(target), w[..., 0]
     dot = (w * (p * q).sum(-1)).sum(1)
     cross = (w * (p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0])).sum(1)
     return -torch.atan2(cross, dot)
