@@ -67,7 +67,7 @@ class FlowStudent(nn.Module):
         if weight == 1.0:
             return self.velocity(z, t, cond, entity_mask, pi, distances)
         twice = lambda x: None if x is None else torch.cat([x, x])  # noqa: E731
-        out = self.velocity(twice(z), twice(t), Conditions.concat(cond, cond.unconditional()), twice(entity_mask),
+        out = self.velocity(twice(z), twice(t), cond.with_unconditional, twice(entity_mask),
                             twice(pi), twice(distances))
         c, u = out.chunk(2)
         return classifier_free_guidance(c, u, weight)

@@ -99,7 +99,7 @@ class DiffusionTeacher(nn.Module):
         """CFG: ε̂_uncond + ω (ε̂_cond − ε̂_uncond), both passes in one batch (ω = 1: conditional only)."""
         if weight == 1.0:
             return self.eps(z, tau, cond, entity_mask, distances)
-        both = Conditions.concat(cond, cond.unconditional())
+        both = cond.with_unconditional
         twice = lambda x: None if x is None else torch.cat([x, x])  # noqa: E731
         out = self.eps(twice(z), twice(tau), both, twice(entity_mask), twice(distances))
         c, u = out.chunk(2)

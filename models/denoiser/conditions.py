@@ -19,6 +19,7 @@ Notation (code -> paper):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields, replace
 from typing import Sequence
 
@@ -65,6 +66,13 @@ class Conditions:
     def unconditional(self) -> "Conditions":
         """Every clip's conditions dropped (the v_uncond of CFG)."""
         return replace(self, keep=torch.zeros_like(self.keep))
+
+    @functools.cached_property
+    def with_unconditional(self) -> "Conditions":
+        """``concat(self, self.unconditional())``, the batch of both CFG passes; built once per
+        object (conditions are immutable), so a sampler's every step reuses it and the route
+        features the network caches on it (``LatentUNet.route_features``)."""
+        return Conditions.concat(self, self.unconditional())
 
     @staticmethod
     def concat(*parts: "Conditions") -> "Conditions":

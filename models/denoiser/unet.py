@@ -31,7 +31,7 @@ from sketch2colab.models.denoiser.blocks import (Downsample, EntityAttention, Lo
                                                  zero_module)
 from sketch2colab.models.denoiser.conditions import Conditions
 from sketch2colab.models.denoiser.config import DenoiserConfig
-from sketch2colab.models.denoiser.routes import ConditioningRoutes
+from sketch2colab.models.denoiser.routes import ConditioningRoutes, RouteFeatures
 from sketch2colab.models.features import slot_types
 
 
@@ -156,7 +156,7 @@ class LatentUNet(nn.Module):
         -> (B, S, T, V, d), zero at absent slots."""
         t = z.shape[1]
         emb = self.time(time)
-        routes = self.routes(cond, t) if cond is not None else None
+        routes = self.route_features(cond, t) if cond is not None else None
         if routes is not None:
             emb = emb + routes.clip
         h = self.in_proj(z) + self.type_embed(self.slot_types)[None, None]
@@ -180,6 +180,25 @@ class LatentUNet(nn.Module):
                 h = h + self.bias_up[index](pool_time(bias, h.shape[1]))
             h = self.dec_levels[index](h, emb, entity_mask, _pooled(distances, h.shape[1]))
         return self.head(h) * entity_mask[:, None, None, :, None].to(h.dtype)
+
+    def route_features(self, cond: Conditions, steps: int) -> RouteFeatures:
+        """The conditioning routes of ``cond`` at ``steps`` latent steps.
+
+        They depend on the conditions and the route weights only, not on z or the time, so
+        without autograd (sampling, validation) they are computed once per ``Conditions`` object
+        and reused by every later call — a solver's 30 or 1000 steps. The entry is keyed by this
+        module, T_lat and each route weight's storage and version counter, so loading or
+        updating weights in place (``load_state_dict``, an optimizer step) recomputes them. With
+        autograd on (training) they are always recomputed, so gradients reach the routes.
+        """
+        if torch.is_grad_enabled():
+            return self.routes(cond, steps)
+        weights = tuple((p.data_ptr(), p._version) for p in self.routes.parameters())
+        cache = cond.__dict__.setdefault("_route_features", {})  # a frozen dataclass: bypass __setattr__
+        key = (id(self.routes), steps)
+        if key not in cache or cache[key][0] != weights:
+            cache[key] = (weights, self.routes(cond, steps))
+        return cache[key][1]
 
     def _injection(self, summed: torch.Tensor | None, bias: torch.Tensor | None) -> Injection | None:
         """The encoder-side route and temporal-bias projections (None without conditions)."""

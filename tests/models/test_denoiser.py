@@ -11,8 +11,8 @@ import torch
 import torch.nn.functional as F
 
 from sketch2colab.datasets.errors import ConfigError
-from sketch2colab.models.denoiser import (DenoiserConfig, classifier_free_guidance, entity_distances, keyframe_gate,
-                                          menger_curvature, path_phase)
+from sketch2colab.models.denoiser import (Conditions, DenoiserConfig, classifier_free_guidance, entity_distances,
+                                          keyframe_gate, menger_curvature, path_phase)
 from sketch2colab.models.denoiser.blocks import EntityAttention
 from sketch2colab.models.denoiser.conditions import clip_text_embeddings
 from sketch2colab.models.evaluator_text import TextEmbeddingCache
@@ -148,6 +148,46 @@ def test_dropped_conditions_equal_the_unconditional_pass_and_conditions_matter(r
         other = net(z, t, make_conditions(seed=5), mask)
     assert torch.allclose(dropped, uncond, atol=1e-6)
     assert not torch.allclose(full, other, atol=1e-3)
+
+
+def _count_route_calls(net) -> list:
+    calls = []
+    net.routes.register_forward_hook(lambda *_: calls.append(1))
+    return calls
+
+
+def test_route_features_are_computed_once_per_conditions_without_autograd_and_match_a_fresh_pass():
+    net = randomize(make_net()).eval()
+    calls = _count_route_calls(net)
+    z, mask = torch.randn(B, T, 3, D_LAT), torch.ones(B, 3, dtype=torch.bool)
+    cond = make_conditions()
+    with torch.no_grad():
+        outs = [net(z * s, torch.full((B,), s), cond, mask) for s in (0.9, 0.5, 0.1)]  # three solver steps
+        fresh = [net(z * s, torch.full((B,), s), replace(cond), mask) for s in (0.9, 0.5, 0.1)]  # new objects
+    assert len(calls) == 1 + 3  # one for the three steps on `cond`, one per fresh copy
+    for a, b in zip(outs, fresh):
+        assert torch.equal(a, b)
+    assert cond.with_unconditional is cond.with_unconditional  # the CFG batch is built once too
+    both = Conditions.concat(cond, cond.unconditional())
+    assert all(torch.equal(getattr(cond.with_unconditional, f), getattr(both, f))
+               for f in ("keep", "paths_3d", "keyposes_3d", "embeddings"))
+
+
+def test_cached_route_features_follow_in_place_weight_updates_and_training_recomputes_them():
+    net = randomize(make_net()).eval()
+    calls = _count_route_calls(net)
+    z, mask, t = torch.randn(B, T, 3, D_LAT), torch.ones(B, 3, dtype=torch.bool), torch.rand(B)
+    cond = make_conditions()
+    with torch.no_grad():
+        before = net(z, t, cond, mask)
+        net.routes.tr[0].weight.add_(0.5)  # what an optimizer step or load_state_dict does
+        after = net(z, t, cond, mask)
+        fresh = net(z, t, replace(cond), mask)
+    assert len(calls) == 3 and not torch.allclose(before, after) and torch.equal(after, fresh)
+    out = net(z, t, cond, mask)  # autograd on: recomputed, and the routes get gradients
+    out.square().sum().backward()
+    assert len(calls) == 4
+    assert float(net.routes.tr[0].weight.grad.abs().sum()) > 0
 
 
 def test_the_text_route_is_a_fresh_no_op_then_acts_only_on_clips_with_text():
