@@ -2,7 +2,7 @@
 
 Trains the tiny teacher (``configs/tiny.toml``) on the built-in CORE4D-format data within a
 CPU budget (default 15 minutes of this process's CPU time; ``--clock wall`` for wall clock), samples the val split with DDPM-1000
-and CFG ω = 1.6, and prints on the same val clips:
+and CFG ω = 1.6 (``--guidance-weight``; S4.4's range is 1.4–1.8), and prints on the same val clips:
 
     (a) the teacher conditioned on each clip's own storyboard,
     (b) the same teacher given the storyboards rolled by one clip (clip i generated from
@@ -23,7 +23,7 @@ calibration run so its cosine schedule ends inside its budget (as ``vqvae_recon.
 Everything is written under ``--out`` and reused when the script is run again.
 
 Usage: ``python benchmarks/teacher_fit.py [--minutes 15] [--clock cpu|wall] [--sequences 200] [--threads 1]
-[--vqvae RUN] [--align RUN] [--out DIR] [--val-clips 24] [--set teacher.train.lr=...]``
+[--vqvae RUN] [--align RUN] [--out DIR] [--val-clips 24] [--guidance-weight 1.6] [--set teacher.train.lr=...]``
 """
 
 from __future__ import annotations
@@ -137,6 +137,7 @@ def main() -> None:
     p.add_argument("--vqvae", help="use this VQ-VAE run instead of training one")
     p.add_argument("--align", help="use this align run instead of training one")
     p.add_argument("--calibrate-s", type=float, default=30.0)
+    p.add_argument("--guidance-weight", type=float, default=1.6, help="CFG weight ω of the samples (default 1.6)")
     p.add_argument("--out", default="teacher_fit_work", help="work folder, reused across runs")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args()
@@ -160,10 +161,11 @@ def main() -> None:
     boards = [sb for sb in load_storyboard_folder(sb_dir, "val") if sb.clip_id in refs][:args.val_clips]
     if len(boards) < 2:
         raise SystemExit(f"only {len(boards)} val storyboards; raise --sequences")
-    config = SampleConfig(split="val", seed=args.seed, batch_size=len(boards))
+    config = SampleConfig(split="val", seed=args.seed, batch_size=len(boards), guidance_weight=args.guidance_weight)
     began = time.perf_counter()
     clips, _ = sample_storyboards(generator, [(sb, refs[sb.clip_id], 0) for sb in boards], config, "ddpm", 1000)
-    print(f"DDPM-1000 on {len(boards)} clips in {time.perf_counter() - began:.0f} s wall")
+    print(f"DDPM-1000, ω = {args.guidance_weight:g}, on {len(boards)} clips in "
+          f"{time.perf_counter() - began:.0f} s wall")
     rolled = clips[1:] + clips[:1]  # clip i from storyboard i + 1 (module docstring)
     rows = {name: [clip_metrics(clip, refs[sb.clip_id], sb) for clip, sb in zip(generated, boards)]
             for name, generated in (("(a) own storyboards", clips), ("(b) shuffled storyboards", rolled))}
