@@ -179,17 +179,20 @@ class FrozenDecoder:
         standardised, exactly 0 at absent slots."""
         return self.standardize(self.encode_raw(features, entity_mask), entity_mask)
 
-    def decode_raw(self, z: torch.Tensor, entity_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    def decode_raw(self, z: torch.Tensor, entity_mask: torch.Tensor | None = None,
+                   rotations: bool = True) -> dict[str, torch.Tensor]:
         """D(z) on the raw latent z (B, T_lat, V, d); see :meth:`decode`."""
         feats = self.model.decode(z, entity_mask)
-        return unpack_motion(feats, self.mean, self.std, self.config.max_humans)
+        return unpack_motion(feats, self.mean, self.std, self.config.max_humans, rotations)
 
-    def decode(self, z_std: torch.Tensor, entity_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    def decode(self, z_std: torch.Tensor, entity_mask: torch.Tensor | None = None,
+               rotations: bool = True) -> dict[str, torch.Tensor]:
         """D(z̃ σ + μ) -> motion in the clip's world frame (metres, Y up; the storyboard camera's).
 
         Args:
             z_std: (B, T_lat, V, d) standardised latent z̃.
             entity_mask: (B, V) present slots (default: all).
+            rotations: False leaves ``rotations_6d`` out (:meth:`decode_positions`).
 
         Returns:
             positions (B, H, N, 22, 3) m, rotations_6d (B, H, N, 22, 6), velocities
@@ -198,7 +201,14 @@ class FrozenDecoder:
         """
         if entity_mask is None:
             entity_mask = torch.ones(z_std.shape[0], z_std.shape[2], dtype=torch.bool, device=z_std.device)
-        return self.decode_raw(self.destandardize(z_std, entity_mask), entity_mask)
+        return self.decode_raw(self.destandardize(z_std, entity_mask), entity_mask, rotations)
+
+    def decode_positions(self, z_std: torch.Tensor,
+                         entity_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """:meth:`decode` without ``rotations_6d``, whose Gram-Schmidt projection (forward and
+        backward) is the costly part of unpacking a decode: for the readers of positions, object
+        poses and contacts only — S12's distance cache and the teacher's foot-contact term."""
+        return self.decode(z_std, entity_mask, rotations=False)
 
     def encode_clip(self, positions: torch.Tensor, rotations_6d: torch.Tensor, object_poses: torch.Tensor,
                     object_anchors: torch.Tensor, fps: float) -> tuple[torch.Tensor, torch.Tensor]:

@@ -120,15 +120,16 @@ def human_positions(raw: torch.Tensor) -> torch.Tensor:
     return torch.cat([root[..., None, :], local + root[..., None, :]], dim=-2)
 
 
-def human_motion(raw: torch.Tensor) -> dict[str, torch.Tensor]:
+def human_motion(raw: torch.Tensor, rotations: bool = True) -> dict[str, torch.Tensor]:
     """Raw human features (..., N, HUMAN_WIDTH) -> world positions (..., N, 22, 3) m,
-    global rotations_6d (..., N, 22, 6) (Gram-Schmidt projected), velocities (..., N, 22, 3) m/s
-    and foot_contacts (..., N, 4). Differentiable."""
+    global rotations_6d (..., N, 22, 6) (Gram-Schmidt projected; left out when ``rotations`` is
+    False), velocities (..., N, 22, 3) m/s and foot_contacts (..., N, 4). Differentiable."""
     lead = raw.shape[:-1]
-    six = raw[..., HUMAN_ROT].reshape(*lead, NUM_JOINTS, 6)
-    return {"positions": human_positions(raw), "rotations_6d": R2six(six2R(six)),
-            "velocities": raw[..., HUMAN_VEL].reshape(*lead, NUM_JOINTS, 3),
-            "foot_contacts": raw[..., HUMAN_CONTACT]}
+    out = {"positions": human_positions(raw), "velocities": raw[..., HUMAN_VEL].reshape(*lead, NUM_JOINTS, 3),
+           "foot_contacts": raw[..., HUMAN_CONTACT]}
+    if rotations:
+        out["rotations_6d"] = R2six(six2R(raw[..., HUMAN_ROT].reshape(*lead, NUM_JOINTS, 6)))
+    return out
 
 
 def object_features(poses: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
@@ -287,7 +288,7 @@ def unpack_positions(features: torch.Tensor, mean: torch.Tensor, std: torch.Tens
 
 
 def unpack_motion(features: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
-                  max_humans: int) -> dict[str, torch.Tensor]:
+                  max_humans: int, rotations: bool = True) -> dict[str, torch.Tensor]:
     """Normalised slot features back to MotionClip fields in world units (differentiable).
 
     Rotations are projected onto valid 6D (Gram-Schmidt via ``six2R``) and quaternions
@@ -297,6 +298,7 @@ def unpack_motion(features: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
         features: (B, V, N, FEATURE_WIDTH) normalised.
         mean, std: (V, FEATURE_WIDTH) from :meth:`FeatureStats.slot_tensors`.
         max_humans: number of human slots (the rest are objects).
+        rotations: False leaves ``rotations_6d`` out (their projection is most of the unpacking).
 
     Returns:
         positions (B, H, N, 22, 3) m, rotations_6d (B, H, N, 22, 6), velocities
@@ -308,6 +310,6 @@ def unpack_motion(features: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
     pose = obj[..., OBJECT_POSE]
     quat = pose[..., 3:] / pose[..., 3:].norm(dim=-1, keepdim=True).clamp_min(1e-8)
     quat = quat * torch.where(quat[..., :1] < 0, -1.0, 1.0)
-    return {**human_motion(raw[:, :max_humans, :, :HUMAN_WIDTH]),
+    return {**human_motion(raw[:, :max_humans, :, :HUMAN_WIDTH], rotations),
             "object_poses": torch.cat([pose[..., :3], quat], dim=-1),
             "object_anchors": obj[..., OBJECT_ANCHORS].reshape(*obj.shape[:3], NUM_ANCHORS, 3)}

@@ -126,7 +126,8 @@ class DiffusionTeacher(nn.Module):
             z0: (B, T, V, d) standardised latents of the clips.
             cond: their lifted storyboards.
             entity_mask: (B, V).
-            decode: the frozen decoder's ``decode`` (for self-conditioning and the foot term).
+            decode: the frozen decoder's ``decode`` or ``decode_positions`` (self-conditioning and
+                the foot term read positions and object poses only).
             generator: optional torch generator (tests); the harness seeds the global one.
             foot_contacts: (B, H, N, 4) the clips' foot contacts, needed when ``foot_weight`` > 0.
             foot_weight: λ_foot of the optional foot-contact term (module docstring; 0 = off).

@@ -145,8 +145,8 @@ class TeacherGenerator(RunGenerator):
     def sample(self, request: SampleRequest) -> tuple[dict[str, torch.Tensor], np.ndarray]:
         """Decoded motion (B, ...) and (B, 0, 0) phase occupancies (the teacher has none)."""
         batch, cond, mask = self._prepare(request)
-        z = self.model.sample(cond, mask, self.latent_shape, self.frozen.decoder.decode, request.generators,
-                              request.sampler, request.steps, request.guidance_weight)
+        z = self.model.sample(cond, mask, self.latent_shape, self.frozen.decoder.decode_positions,
+                              request.generators, request.sampler, request.steps, request.guidance_weight)
         return self._decoded(z, mask), np.zeros((len(request.generators), 0, 0), np.float32)
 
 
@@ -195,7 +195,7 @@ class StudentGenerator(RunGenerator):
             return latent_energy(aligner.project_latent(z, mask), s2d, present)
 
         def distances(z, v, t):  # D_q of S12 from the clean estimate ẑ_0 = z − t v
-            return distances_from_estimate(decode, clean_estimate(z, t, v), mask)
+            return distances_from_estimate(self.frozen.decoder.decode_positions, clean_estimate(z, t, v), mask)
 
         c = self.frozen.decoder.config
         names = request.object_names or [() for _ in request.storyboards]
@@ -233,7 +233,7 @@ class StudentGenerator(RunGenerator):
             self._teacher = load_generator(self.info["teacher_checkpoint"], self.device)
         teacher = self._teacher
         _, cond, mask = teacher._prepare(request)
-        decode, model = teacher.frozen.decoder.decode, teacher.model
+        decode, model = teacher.frozen.decoder.decode_positions, teacher.model
         tau = torch.full((z.shape[0],), 1.0 / model.schedule.num_steps, device=z.device, dtype=z.dtype)
 
         def score(x: torch.Tensor) -> torch.Tensor:

@@ -262,8 +262,8 @@ class StudentStage:
         window = batch.get("contact_window")
         draw = draw_ctmc(parts_module.ctmc, self.frozen.decoder.decode, z0, draw_path(z0), mask, window,
                          train_eta=phase2_step >= 0, pi_gradient=phase2_step >= o.ctmc_stop_grad_steps)
-        loss, parts = student.phase1_loss(z0, cond, mask, self.frozen.decoder.decode, self.teacher, self.time_map,
-                                          o.lambda_distill, o.distill_scale_by_dtau_dt, draw.pi,
+        loss, parts = student.phase1_loss(z0, cond, mask, self.frozen.decoder.decode_positions, self.teacher,
+                                          self.time_map, o.lambda_distill, o.distill_scale_by_dtau_dt, draw.pi,
                                           path=(draw.t, draw.z1))
         logged = {k: v for k, v in parts.items() if isinstance(v, float)}
         if phase2_step < 0:

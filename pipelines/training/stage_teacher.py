@@ -100,7 +100,7 @@ class TeacherStage:
         if weight > 0:  # the contact channels stay 0 / 1 under the feature normalisation
             h = self.frozen.decoder.config.max_humans
             contacts = batch["features"][:, :h, :, HUMAN_CONTACT].float()
-        return _unwrap(model).loss(z0, cond, batch["entity_mask"], self.frozen.decoder.decode,
+        return _unwrap(model).loss(z0, cond, batch["entity_mask"], self.frozen.decoder.decode_positions,
                                    foot_contacts=contacts, foot_weight=weight,
                                    foot_min_alpha_bar=self.config.foot_min_alpha_bar)
 

@@ -132,6 +132,14 @@ def test_frozen_decoder_loads_and_decodes_to_motion(training_chain, trained):
     torch.testing.assert_close(motion["object_poses"][..., 3:].norm(dim=-1), torch.ones(1, 1, n))
     motion["positions"].sum().backward()  # guidance differentiates D(z̃) with respect to z̃
     assert z.grad is not None and z.grad.abs().sum() > 0
+    # the rotation-free decode (S12's distances, the teacher's foot term): the same fields, the same gradient
+    z_light = z.detach().clone().requires_grad_(True)
+    light = decoder.decode_positions(z_light, mask)
+    assert sorted(light) == sorted(k for k in motion if k != "rotations_6d")
+    for key, value in light.items():
+        assert torch.equal(value, motion[key]), key
+    light["positions"].sum().backward()
+    assert torch.equal(z_light.grad, z.grad)
 
 
 def _val_batch(chain, decoder: FrozenDecoder, split: str = "train") -> dict:
