@@ -18,8 +18,9 @@ a / c on foot-skate (target <= 1.5).
 
 Prerequisites come from ``--vqvae RUN`` / ``--align RUN`` when given (e.g. the runs of
 ``benchmarks/vqvae_recon.py``), otherwise they are trained here first with their own budgets
-(``--vqvae-minutes``, ``--align-minutes``). Each training run's steps are set from a short
-calibration run so its cosine schedule ends inside its budget (as ``vqvae_recon.py`` does).
+(``--vqvae-minutes``, ``--align-minutes``). Each training run's steps are set from two short
+calibration runs so its cosine schedule ends inside its budget (``train_within``), and the run
+is cut at the budget on the same clock.
 Everything is written under ``--out`` and reused when the script is run again.
 
 Usage: ``python benchmarks/teacher_fit.py [--minutes 15] [--clock cpu|wall] [--sequences 200] [--threads 1]
@@ -77,35 +78,52 @@ def build_data(out: Path, sequences: int, seed: int) -> tuple[Path, Path]:
     return motion, sb
 
 
+def _probe_steps(stage: str, sets: list[str], out: Path, seconds: float, clock: str) -> int:
+    """Steps a throwaway run of ``stage`` makes in ``seconds`` of its training loop on ``clock``."""
+    probe = out / "runs" / f"{stage}-calibration-{time.strftime('%H%M%S')}-{seconds:g}s"
+    config = load_experiment(CONFIG, sets + [f"{stage}.train.out_dir={probe}", f"{stage}.train.steps=10000000",
+                                             f"{stage}.train.eval_every=10000000",
+                                             f"{stage}.train.checkpoint_every=10000000",
+                                             f"{stage}.train.max_minutes={seconds / 60}",
+                                             f"{stage}.train.max_minutes_clock={clock}"])
+    run_stage(stage, config)
+    return json.loads((probe / "latest.json").read_text())["step"]
+
+
 def train_within(stage: str, sets: list[str], minutes: float, out: Path, calibrate_s: float,
                  clock: str = "cpu") -> Path:
-    """Train ``stage`` so its schedule ends within ``minutes``: a calibration run measures steps per
-    second of ``clock`` ("cpu": this process's CPU time, which other processes on a shared machine
-    do not eat into; "wall": wall-clock time, and the run is also cut at ``minutes``)."""
+    """Train ``stage`` so its schedule ends within ``minutes`` of its training loop on ``clock``
+    ("cpu": this process's CPU time, which other processes on a shared machine do not eat into;
+    "wall": wall-clock time); the run is also cut at ``minutes``.
+
+    Calibration: two throwaway runs of ``calibrate_s`` / 2 and ``calibrate_s`` seconds. A run's
+    first epoch is slower than the rest (the teacher's and student's stages fill their cache of
+    frozen inputs then), so one short run underestimates the rate — by ~20 % for the tiny
+    teacher in 60 s, which left a quarter of the budget unused. The difference of the two runs
+    is the steady rate r; what the longer one lost against it is the one-off cost c; the run gets
+    ``STEPS_MARGIN`` · r · (budget − c) steps.
+    """
     run_dir = out / "runs" / stage
     if latest_checkpoint(run_dir) is not None:
         print(f"{stage}: reusing {run_dir}")
         return run_dir
-    probe = out / "runs" / f"{stage}-calibration-{time.strftime('%H%M%S')}"
-    config = load_experiment(CONFIG, sets + [f"{stage}.train.out_dir={probe}", f"{stage}.train.steps=10000000",
-                                             f"{stage}.train.eval_every=10000000",
-                                             f"{stage}.train.checkpoint_every=10000000",
-                                             f"{stage}.train.max_minutes={calibrate_s / 60}"])
-    cpu0 = time.process_time()
-    run_stage(stage, config)
-    cpu = time.process_time() - cpu0
-    done = json.loads((probe / "latest.json").read_text())["step"]
-    rate = done / (calibrate_s if clock == "wall" else max(cpu, 1e-9))
-    steps = max(int(STEPS_MARGIN * rate * 60 * minutes), 1)
-    print(f"{stage}: {rate:.2f} steps per {clock} s in a {calibrate_s:g} s calibration -> {steps} steps in "
-          f"{minutes:g} {clock} min")
+    short, long = calibrate_s / 2, calibrate_s
+    n_short, n_long = (_probe_steps(stage, sets, out, s, clock) for s in (short, long))
+    rate = max(n_long - n_short, 1) / (long - short)
+    one_off = max(long - n_long / rate, 0.0)
+    steps = max(int(STEPS_MARGIN * rate * (60 * minutes - one_off)), 1)
+    print(f"{stage}: {n_short} and {n_long} steps in {short:g} and {long:g} {clock} s of calibration -> "
+          f"{rate:.2f} steps per {clock} s after a one-off {one_off:.0f} s -> {steps} steps in {minutes:g} {clock} min")
     config = load_experiment(CONFIG, sets + [f"{stage}.train.out_dir={run_dir}", f"{stage}.train.steps={steps}",
-                                             f"{stage}.train.max_minutes={minutes if clock == 'wall' else 0}",
+                                             f"{stage}.train.max_minutes={minutes}",
+                                             f"{stage}.train.max_minutes_clock={clock}",
                                              f"{stage}.train.eval_every={max(steps // 4, 1)}",
                                              f"{stage}.train.checkpoint_every={max(steps // 4, 1)}"])
     began, cpu0 = time.perf_counter(), time.process_time()
     final = run_stage(stage, config)
-    print(f"{stage}: trained in {time.perf_counter() - began:.0f} s wall, {time.process_time() - cpu0:.0f} s CPU; val {json.dumps({k: round(v, 4) for k, v in final.items()})}")
+    done = json.loads((run_dir / "latest.json").read_text())["step"]
+    print(f"{stage}: {done} of {steps} steps in {time.perf_counter() - began:.0f} s wall, "
+          f"{time.process_time() - cpu0:.0f} s CPU; val {json.dumps({k: round(v, 4) for k, v in final.items()})}")
     return run_dir
 
 
