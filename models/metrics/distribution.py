@@ -50,10 +50,22 @@ def embedding_statistics(embeddings: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return emb.mean(axis=0), np.cov(emb, rowvar=False).reshape(emb.shape[1], emb.shape[1])
 
 
+def _rank_clipped(values: np.ndarray) -> np.ndarray:
+    """Eigenvalues of a symmetric PSD matrix with round-off set to 0.
+
+    Values at or below ``numpy.linalg.matrix_rank``'s tolerance (max |λ| · D · eps) are zero up to
+    round-off, positive or negative; they are set to 0 before the square root, which would
+    otherwise turn ~1e-16 of round-off into ~1e-8 per null direction (a rank-deficient
+    covariance, M < D, has D − M + 1 of them).
+    """
+    tol = np.abs(values).max(initial=0.0) * values.shape[-1] * np.finfo(values.dtype).eps
+    return np.where(values > tol, values, 0.0)
+
+
 def _psd_sqrt(matrix: np.ndarray) -> np.ndarray:
-    """Symmetric square root of a symmetric PSD matrix via eigh, negative round-off clipped."""
+    """Symmetric square root of a symmetric PSD matrix via eigh, round-off eigenvalues set to 0."""
     values, vectors = np.linalg.eigh((matrix + matrix.T) / 2)
-    return (vectors * np.sqrt(np.clip(values, 0.0, None))) @ vectors.T
+    return (vectors * np.sqrt(_rank_clipped(values))) @ vectors.T
 
 
 def trace_sqrt_product(sigma1: np.ndarray, sigma2: np.ndarray) -> float:
@@ -63,12 +75,12 @@ def trace_sqrt_product(sigma1: np.ndarray, sigma2: np.ndarray) -> float:
     the same non-negative eigenvalues λ_i and tr((Σ1 Σ2)^½) = Σ_i √λ_i. Using ``eigh`` on the
     symmetric form gives real eigenvalues directly: no complex ``sqrtm`` output to discard and no
     ε·I offset for singular covariances (which scipy-``sqrtm`` based reference code needs when
-    M < D); tiny negative eigenvalues from round-off are clipped to 0.
+    M < D); eigenvalues at round-off level (either sign) are set to 0 (``_rank_clipped``).
     """
     root = _psd_sqrt(sigma1)
     middle = root @ sigma2 @ root  # (D, D) symmetric PSD
     values = np.linalg.eigvalsh((middle + middle.T) / 2)
-    return float(np.sqrt(np.clip(values, 0.0, None)).sum())
+    return float(np.sqrt(_rank_clipped(values)).sum())
 
 
 def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma2: np.ndarray) -> float:
