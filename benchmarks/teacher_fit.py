@@ -11,6 +11,8 @@ and CFG ω = 1.6 (``--guidance-weight``; S4.4's range is 1.4–1.8), and prints 
         one (up to the float rounding of another batch): (b) scores them so instead of sampling
         them again, and its foot-skate, which does not look at the storyboard, equals (a)'s,
     (c) the VQ-VAE reconstruction of the ground truth (the ceiling of anything decoded),
+    (d) the ground truth itself (its storyboard's own errors: the drawing's perturbation; its
+        foot-skate: what planted feet score),
 
 Key-2D, Key-3D, Traj-2D, Traj-3D (``pipelines/evaluation/clip_metrics.py``) and foot-skate,
 then the ratios b / a (target >= 2 on Key-2D and Traj-2D: the conditions are used) and
@@ -189,13 +191,14 @@ def main() -> None:
             for name, generated in (("(a) own storyboards", clips), ("(b) shuffled storyboards", rolled))}
     recon = vqvae_reconstruction(generator, boards, refs)
     rows["(c) VQ-VAE reconstruction"] = [clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(recon, boards)]
+    rows["(d) ground truth"] = [clip_metrics(refs[sb.clip_id], refs[sb.clip_id], sb) for sb in boards]
 
     means = {name: mean_metrics(r) for name, r in rows.items()}
     print(f"\n{len(boards)} val clips (120 frames, CORE4D format), Average protocol")
     print(f"{'':28}" + "".join(f"{m:>12}" for m in SHOWN))
     for name, m in means.items():
         print(f"{name:28}" + "".join(f"{m[k]:>12.4f}" for k in SHOWN))
-    a, b, c = (means[n] for n in rows)
+    a, b, c = (means[n] for n in list(rows)[:3])
     for metric in ("key_2d", "traj_2d"):
         ratio = b[metric] / a[metric]
         print(f"shuffled / own {metric}: {ratio:.2f} (target >= 2: {'met' if ratio >= 2 else 'MISSED'})")
