@@ -21,9 +21,11 @@ printed lines; u_raw, u_lat, the clip ‖u_raw‖ <= 5 and the Heun average are 
 Algorithm S1, line by line (``sample``):
     2      z^(Q) ~ N(0, I) (seeded per clip), π^(Q) = Uniform(S)
     3–4    q = Q … 1, t_q = q / Q
-    5–9    every ``ctmc_stride`` steps π^(q−1) = Proj_Δ(π^(q) − Δ π^(q) Q_η(h_{t_q})) (S43), else π^(q−1) = π^(q)
     10     v_mix = Σ_s π^(q)(s) v^(s)(z^(q), t_q | C) (S44), with classifier-free guidance ω
     11–13  M = D(z^(q)); Σ_r λ_r(t_q) E_r(M) with the S45 gate; u_raw, u_lat
+    5–9    every ``ctmc_stride`` steps π^(q−1) = Proj_Δ(π^(q) − Δ π^(q) Q_η(h_{t_q})) (S43), else π^(q−1) = π^(q);
+           taken after lines 10–13 (they read π^(q), not π^(q−1)) so the CTMC's features reuse line 11's
+           M = D(z^(q)) instead of decoding the state a second time
     14     z̃ = z^(q) − Δ drift(z^(q), t_q, π^(q))
     15     z^(q−1) = z^(q) − Δ ½ (drift(z^(q), t_q, π^(q)) + drift(z̃, t_{q−1}, π^(q−1)))
     17     M = D(z^(0))
@@ -210,19 +212,27 @@ class GuidedHeunSampler:
         ``v``: v_mix at (z, t), needed when ``raw_energy_at = "estimate"`` (u_raw is then taken
         at z − t v; the trace records the energy there).
         """
+        return self._guidance(z, t, pi, trace, v)[0]
+
+    def _guidance(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, trace: SamplerTrace | None,
+                  v: torch.Tensor | None) -> tuple[torch.Tensor, dict | None]:
+        """(:meth:`guidance`, D(z) detached when the raw energies decoded the state z, else None)."""
         p, c = self.parts, self.config
-        total = torch.zeros_like(z)
+        total, state_motion = torch.zeros_like(z), None
         need_raw = p.raw_energy is not None and c.eta_raw > 0
         need_lat = p.latent_energy is not None and c.eta_lat > 0
         if not (need_raw or need_lat or trace is not None):
-            return total
+            return total, None
         if p.raw_energy is not None and (need_raw or trace is not None):
             at = z
             if c.raw_energy_at == "estimate":
                 if v is None:
                     raise ValueError('raw_energy_at = "estimate" needs v_mix at z')
                 at = z - t.view(-1, *([1] * (z.dim() - 1))).to(z) * v  # ẑ_0; ∂ẑ_0/∂z taken as I
-            total = total + self._raw_field(at, t, pi, need_raw, trace)
+            field_raw, motion = self._raw_field(at, t, pi, need_raw, trace)
+            total = total + field_raw
+            if c.raw_energy_at == "state":
+                state_motion = {k: m.detach() for k, m in motion.items()}
         if p.latent_energy is not None and (need_lat or trace is not None):
             with torch.enable_grad():
                 zg = z.detach().requires_grad_(need_lat)
@@ -232,11 +242,11 @@ class GuidedHeunSampler:
                 if need_lat:
                     u_lat = -torch.autograd.grad(lat.sum(), zg)[0]  # Eq. (S37)
                     total = total + c.eta_lat * u_lat.detach()
-        return total * p.entity_mask[:, None, :, None].to(z.dtype)
+        return total * p.entity_mask[:, None, :, None].to(z.dtype), state_motion
 
     def _raw_field(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, need: bool,
-                   trace: SamplerTrace | None) -> torch.Tensor:
-        """η_raw u_raw (S36) at z (zeros when only the trace needs the energy)."""
+                   trace: SamplerTrace | None) -> tuple[torch.Tensor, dict]:
+        """(η_raw u_raw (S36) at z (zeros when only the trace needs the energy), D(z))."""
         p, c = self.parts, self.config
         graph = need and not p.decode_without_graph  # exact VJP: keep D's graph from z
         with torch.enable_grad():
@@ -246,20 +256,26 @@ class GuidedHeunSampler:
             if trace is not None:
                 trace.raw_energy.append(raw.detach())
             if not need:
-                return torch.zeros_like(z)
+                return torch.zeros_like(z), motion
             keys = [k for k in MOTION_KEYS if k in motion and motion[k].requires_grad]
             grads = torch.autograd.grad(raw.sum(), [motion[k] for k in keys], retain_graph=graph,
                                         allow_unused=True)
             grads = {k: torch.zeros_like(motion[k]) if g is None else g for k, g in zip(keys, grads)}
             jt = p.jacobian_transpose or exact_jacobian_transpose
             u_raw = clip_per_clip_norm(-jt(zg, motion, grads), c.max_raw_norm)  # Eq. (S36)
-        return c.eta_raw * u_raw.detach()
+        return c.eta_raw * u_raw.detach(), motion
 
     def drift(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, distances: torch.Tensor | None,
               trace: SamplerTrace | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(drift, v_mix): drift = v_mix − (η_raw u_raw + η_lat u_lat) (module docstring)."""
+        return self._drift(z, t, pi, distances, trace)[:2]
+
+    def _drift(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, distances: torch.Tensor | None,
+               trace: SamplerTrace | None) -> tuple[torch.Tensor, torch.Tensor, dict | None]:
+        """(drift, v_mix, D(z) detached or None: see :meth:`_guidance`)."""
         v = self.parts.velocity(z, t, pi, distances)
-        return v - self.guidance(z, t, pi, trace, v), v
+        field, state_motion = self._guidance(z, t, pi, trace, v)
+        return v - field, v, state_motion
 
     @torch.no_grad()
     def sample(self, z: torch.Tensor, steps: int,
@@ -285,12 +301,12 @@ class GuidedHeunSampler:
         for q in range(steps, 0, -1):
             t_q = torch.full((b,), q * delta, device=z.device, dtype=z.dtype)
             t_prev = torch.full((b,), (q - 1) * delta, device=z.device, dtype=z.dtype)
+            d1, v1, motion = self._drift(z, t_q, pi, distances, trace if trace_energies else None)
             pi_next = pi
-            if pi is not None and q % c.ctmc_stride == 0:
-                with torch.enable_grad():
-                    motion = p.decode(z, p.entity_mask)
-                pi_next = p.ctmc_step(pi, z, {k: v.detach() for k, v in motion.items()}, t_q, delta)  # Eq. (S43)
-            d1, v1 = self.drift(z, t_q, pi, distances, trace if trace_energies else None)
+            if pi is not None and q % c.ctmc_stride == 0:  # after line 10's v_mix, which reads π^(q)
+                if motion is None:  # the raw energies did not decode the state: decode it here
+                    motion = _detached_decode(p, z, False)
+                pi_next = p.ctmc_step(pi, z, motion, t_q, delta)  # Eq. (S43)
             if p.distances is not None:
                 distances = p.distances(z, v1, t_q)
             z_pred = z - delta * d1  # line 14

@@ -5,11 +5,13 @@ pelvises and the objects' centres — "computed from cached low-resolution decod
 must exist identically at training and at sampling time and must not leak ground truth, so we
 use **self-conditioning on the model's own clean estimate**:
 
-- at sampling time, after each solver step the current clean estimate ẑ_0 (teacher:
+- at sampling time, after each network evaluation the current clean estimate ẑ_0 (teacher:
   (z_τ − √(1 − ᾱ) ε̂) / √ᾱ; student: z_t − t v) is decoded once, without gradients, by the
   frozen VQ-VAE decoder; its entity positions, averaged over the frames of each latent step,
-  give D for the next solver step (the cache is reused by the conditional and unconditional
-  CFG passes and by Heun's corrector). The first step has no estimate yet and runs with D = 0.
+  give D for the next evaluation (the conditional and unconditional CFG passes share it). The
+  teacher's samplers evaluate once per solver step; the student's Heun sampler twice, so its
+  predictor's estimate gives the corrector's D and the corrector's the next step's predictor's
+  (``models/sampler.py``). The first evaluation has no estimate yet and runs with D = 0.
 - at training time, with probability ``self_condition`` a first no-grad pass (D = 0) gives
   ẑ_0, decoded the same way; otherwise D = 0 — the same two situations the sampler meets.
 

@@ -95,6 +95,32 @@ def test_ctmc_runs_every_stride_steps_and_pi_mixes_nothing_when_absent():
     assert len(trace.occupancy) == 30
 
 
+@pytest.mark.parametrize("raw", [True, False])
+def test_the_ctmc_reuses_the_guidance_decode_of_the_state(raw):
+    """Lines 5–9 read D(z^(q)), which line 11 already decoded: one decode per state, not two."""
+    decoded, given = [], []
+
+    def counting_decode(z, mask):
+        decoded.append(z.clone())
+        return decode(z, mask)
+
+    def ctmc_step(pi, z, motion, t, delta):
+        given.append((z.clone(), motion["positions"].clone()))
+        return pi
+
+    sampler = GuidedHeunSampler(
+        SamplerParts(velocity=lambda z, t, pi, d: 0.5 * z, decode=counting_decode, entity_mask=torch.ones(B, V, dtype=torch.bool),
+                     raw_energy=raw_energy if raw else None, ctmc_step=ctmc_step, num_states=3),
+        GuidanceConfig(eta_raw=0.5, eta_lat=0.0, ctmc_stride=3))
+    torch.manual_seed(2)
+    sampler.sample(torch.randn(B, T, V, D), 6)
+    assert len(given) == 2  # q = 6, 3
+    assert len(decoded) == (2 * 6 if raw else 2)  # predictor + corrector per step; else only the CTMC's
+    for z, positions in given:  # the CTMC got D of the state it was called at
+        torch.testing.assert_close(positions, decode(z, None)["positions"], rtol=0, atol=0)
+        assert any(torch.equal(z, seen) for seen in decoded)
+
+
 def test_u_raw_is_clipped_to_five_per_clip():
     huge = lambda motion, t, pi: 1e6 * raw_energy(motion, t, pi)  # noqa: E731
     sampler = GuidedHeunSampler(parts(raw_energy=huge), GuidanceConfig(eta_raw=1.0, eta_lat=0.0))
