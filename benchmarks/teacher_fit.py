@@ -16,7 +16,10 @@ and CFG ω = 1.6 (``--guidance-weight``; S4.4's range is 1.4–1.8), and prints 
 
 Key-2D, Key-3D, Traj-2D, Traj-3D (``pipelines/evaluation/clip_metrics.py``) and foot-skate,
 then the ratios b / a (target >= 2 on Key-2D and Traj-2D: the conditions are used) and
-a / c on foot-skate (target <= 1.5).
+a / c on foot-skate (target <= 1.5). Below the table, what the foot-skate ratio is made of for
+rows (a), (c), (d) (``foot_profile``): the share of foot-steps whose toe is below the metric's
+5 cm contact height, the mean toe height, and the mean horizontal toe speed of those low steps —
+feet that drag through a lowered swing count as skating, planted ones do not.
 
 Prerequisites come from ``--vqvae RUN`` / ``--align RUN`` when given (e.g. the runs of
 ``benchmarks/vqvae_recon.py``), otherwise they are trained here first with their own budgets
@@ -49,6 +52,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from sketch2colab.datasets.motion_shards import load_motion_folder  # noqa: E402
+from sketch2colab.datasets.skeleton import FEET  # noqa: E402
+from sketch2colab.models.metrics.physics import HEIGHT_THRESHOLD_M  # noqa: E402
 from sketch2colab.pipelines.cli import main as s2c  # noqa: E402
 from sketch2colab.pipelines.evaluation.clip_metrics import clip_metrics, mean_metrics  # noqa: E402
 from sketch2colab.pipelines.generators import load_generator  # noqa: E402
@@ -129,6 +134,21 @@ def train_within(stage: str, sets: list[str], minutes: float, out: Path, calibra
     return run_dir
 
 
+def foot_profile(clips: list) -> tuple[float, float, float]:
+    """(share of foot-steps below the contact height, mean toe height m, mean toe speed m/s of those
+    low steps) over ``clips``' humans and both toes (the foot-skate metric's joints and thresholds)."""
+    low_share, heights, speeds = [], [], []
+    for clip in clips:
+        toes = torch.as_tensor(np.asarray(clip.positions))[:, :, list(FEET)].double()  # (H, N, 2, 3)
+        height = toes[..., 1]
+        low = (height[:, :-1] < HEIGHT_THRESHOLD_M) & (height[:, 1:] < HEIGHT_THRESHOLD_M)  # (H, N-1, 2)
+        speed = (toes[:, 1:, :, [0, 2]] - toes[:, :-1, :, [0, 2]]).norm(dim=-1) * float(clip.fps)
+        low_share.append(float(low.double().mean()))
+        heights.append(float(height.mean()))
+        speeds.append(float(speed[low].mean()) if bool(low.any()) else 0.0)
+    return float(np.mean(low_share)), float(np.mean(heights)), float(np.mean(speeds))
+
+
 def vqvae_reconstruction(generator, boards, refs) -> list:
     """The frozen VQ-VAE's encode -> decode of each reference clip (row c)."""
     from sketch2colab.pipelines.sample_stage import _items, generated_clip
@@ -191,7 +211,10 @@ def main() -> None:
             for name, generated in (("(a) own storyboards", clips), ("(b) shuffled storyboards", rolled))}
     recon = vqvae_reconstruction(generator, boards, refs)
     rows["(c) VQ-VAE reconstruction"] = [clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(recon, boards)]
-    rows["(d) ground truth"] = [clip_metrics(refs[sb.clip_id], refs[sb.clip_id], sb) for sb in boards]
+    truth = [refs[sb.clip_id] for sb in boards]
+    rows["(d) ground truth"] = [clip_metrics(ref, ref, sb) for ref, sb in zip(truth, boards)]
+    profiles = {"(a) own storyboards": foot_profile(clips), "(c) VQ-VAE reconstruction": foot_profile(recon),
+                "(d) ground truth": foot_profile(truth)}
 
     means = {name: mean_metrics(r) for name, r in rows.items()}
     print(f"\n{len(boards)} val clips (120 frames, CORE4D format), Average protocol")
@@ -204,6 +227,9 @@ def main() -> None:
         print(f"shuffled / own {metric}: {ratio:.2f} (target >= 2: {'met' if ratio >= 2 else 'MISSED'})")
     ratio = a["foot_skate"] / max(c["foot_skate"], 1e-9)
     print(f"teacher / VQ-VAE foot-skate: {ratio:.2f} (target <= 1.5: {'met' if ratio <= 1.5 else 'MISSED'})")
+    print(f"\n{'feet (toes)':28}{'steps below 5 cm':>18}{'mean height m':>15}{'their speed m/s':>17}")
+    for name, (low, height, speed) in profiles.items():
+        print(f"{name:28}{low:18.3f}{height:15.4f}{speed:17.3f}")
     per_clip = np.array([[r["key_2d"] for r in rows[n]] for n in list(rows)[:2]])
     print(f"clips where own < shuffled on Key-2D: {int((per_clip[0] < per_clip[1]).sum())} of {len(boards)}")
 
