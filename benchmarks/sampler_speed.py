@@ -11,11 +11,20 @@ storyboard folder, on one device:
 1. Runs: ``--student RUN --teacher RUN`` (the student must name a CTMC and a surrogate run), or
    ``--out WORK``: ``s2c synth`` (CORE4D format) -> ``ingest`` 120-frame clips -> ``storyboard``
    -> ``train`` vqvae, align, teacher, ctmc, surrogate and student (S = 3 sub-fields, naming
-   both) with ``configs/tiny.toml``'s architectures and ``--train-steps`` steps each (the
-   networks' time depends on the architectures, not on the weights); the VQ-VAE gets
-   ``--vqvae-steps``, because the energies' time does depend on what the decoder makes: an
-   untrained one puts both people in one place, where the contact and penetration terms
-   measure every capsule sample (their broadphase prunes nothing); reused when run again.
+   both) with the architectures of ``--config`` (``tiny``, the default, or ``paper``) and
+   ``--train-steps`` steps each (the networks' time depends on the architectures, not on the
+   weights); the VQ-VAE gets ``--vqvae-steps``, because the energies' time does depend on what
+   the decoder makes: an untrained one puts both people in one place, where the contact and
+   penetration terms measure every capsule sample (their broadphase prunes nothing); reused
+   when run again. ``--config paper`` keeps every architecture of ``configs/paper.toml`` and
+   changes only how these short runs train: batch ``--train-batch`` (default 4) without loader
+   workers. Its VQ-VAE learns slowly at the paper's 2e-4 (and diverged within 20 steps at the
+   tiny config's 3e-3), so after the few dozen steps a CPU allows its decoder makes no people:
+   the part table prints the energies at its decode and at the ground truth, so the reader
+   sees what that costs the guided rows. Why this mode: the energies cost the
+   same at any U-Net width, so at the tiny widths (a velocity call a few ms) they are most of a
+   guided step, while at the paper's widths the network calls and decodes are; the ratio the
+   paper reports (12.4x, A100) is one of its sizes.
 2. Times, each through ``s2c sample``'s own batch function (``sample_storyboards``: collate,
    lift, sample, decode), after one untimed warm-up call of the same sampler:
    the student Heun-30 and Heun-60 (CTMC + B_ρ), Heun-30 with the exact VJP
@@ -30,6 +39,7 @@ the CPU column when the wall clock is disturbed.
 Usage::
 
     python benchmarks/sampler_speed.py --out WORK [--clips 8] [--train-steps 10] [--threads 1]
+    python benchmarks/sampler_speed.py --out WORK --config paper [--clips 2] [--vqvae-steps 40] [--train-steps 2]
     python benchmarks/sampler_speed.py --student RUN --teacher RUN [--clips 8] [--device cuda]
 """
 
@@ -62,13 +72,22 @@ from sketch2colab.pipelines.sample_stage import SampleConfig, sample_request, sa
 from sketch2colab.pipelines.training.harness import latest_checkpoint  # noqa: E402
 from sketch2colab.storyboard.shards import load_storyboard_folder  # noqa: E402
 
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "tiny.toml"
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TARGET = 15.0
 STAGES = ("vqvae", "align", "teacher", "ctmc", "surrogate", "student")
 
 
-def train_runs(out: Path, sequences: int, steps: int, vqvae_steps: int, seed: int) -> tuple[Path, Path]:
-    """--out mode: data and every run (tiny architectures, ``steps`` steps each, the VQ-VAE
+def short_run_settings(config: str, stage: str, batch: int) -> list[str]:
+    """How ``config``'s ``stage`` trains in a short benchmark run (module docstring, step 1)."""
+    sets = [f"{stage}.train.warmup_steps=1"]
+    if config == "paper":
+        sets += [f"{stage}.train.batch_size={batch}", f"{stage}.train.num_workers=0"]
+    return sets
+
+
+def train_runs(out: Path, sequences: int, steps: int, vqvae_steps: int, seed: int, config: str = "tiny",
+               batch: int = 4) -> tuple[Path, Path]:
+    """--out mode: data and every run (``config``'s architectures, ``steps`` steps each, the VQ-VAE
     ``vqvae_steps``); reused when present."""
     motion, sb = build_data(out, sequences, seed)
     runs = {stage: out / "runs" / stage for stage in STAGES}
@@ -79,7 +98,7 @@ def train_runs(out: Path, sequences: int, steps: int, vqvae_steps: int, seed: in
         n = vqvae_steps if stage == "vqvae" else steps
         sets = [f"data.motion_dir={motion}", f"data.storyboard_dir={sb}", f"{stage}.train.out_dir={runs[stage]}",
                 f"{stage}.train.steps={n}", f"{stage}.train.eval_every={n}",
-                f"{stage}.train.checkpoint_every={n}", f"{stage}.train.warmup_steps=1"]
+                f"{stage}.train.checkpoint_every={n}", *short_run_settings(config, stage, batch)]
         if stage == "align":
             sets.append(f"align.vqvae_checkpoint={runs['vqvae']}")
         if stage not in ("vqvae", "align"):
@@ -88,7 +107,7 @@ def train_runs(out: Path, sequences: int, steps: int, vqvae_steps: int, seed: in
             sets += [f"student.teacher_checkpoint={runs['teacher']}", f"student.ctmc_checkpoint={runs['ctmc']}",
                      f"student.surrogate_checkpoint={runs['surrogate']}", "student.model.num_phases=3",
                      "student.sampling.guidance.jacobian=surrogate"]
-        argv = ["train", stage, "--config", str(CONFIG)]
+        argv = ["train", stage, "--config", str(CONFIGS / f"{config}.toml")]
         for item in sets:
             argv += ["--set", item]
         if s2c(argv):
@@ -180,6 +199,9 @@ def main() -> None:
     p.add_argument("--clips", type=int, default=8, help="val storyboards in the batch")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.add_argument("--config", default="tiny", choices=("tiny", "paper"),
+                   help="--out: the architectures to train and time (module docstring, step 1)")
+    p.add_argument("--train-batch", type=int, default=4, help="--out --config paper: training batch of the short runs")
     p.add_argument("--sequences", type=int, default=30, help="--out: generated CORE4D sequences")
     p.add_argument("--train-steps", type=int, default=10, help="--out: training steps of every run but the VQ-VAE")
     p.add_argument("--vqvae-steps", type=int, default=400,
@@ -189,7 +211,8 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     if args.out:
-        student_run, teacher_run = train_runs(Path(args.out), args.sequences, args.train_steps, args.vqvae_steps, args.seed)
+        student_run, teacher_run = train_runs(Path(args.out), args.sequences, args.train_steps, args.vqvae_steps,
+                                              args.seed, args.config, args.train_batch)
     elif args.student:
         student_run, teacher_run = Path(args.student), None
     else:
