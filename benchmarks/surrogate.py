@@ -12,10 +12,12 @@ What it does, in one run:
    ``storyboard`` -> ``train vqvae`` -> ``train align`` -> ``train surrogate`` once per
    ``--conditioning``, each within its minutes; ``benchmarks/teacher_fit.py``'s helpers).
 2. Energies: the val clips of the runs' motion folder (2 humans, 1 object, N frames), each with
-   its own synthesized storyboard and interaction pairs, built exactly as
-   ``benchmarks/energies.py`` builds them (``clip_inputs`` / ``batch_conditions``), and the
-   library's total Σ_r λ_r(t) E_r with the time weights S50–S52 and the S45 gate
-   (``batched_energies``).
+   its own storyboard from the runs' storyboard folder, and the sampler's own raw energy
+   (``pipelines/student_guidance.py``: ``storyboard_targets`` -> ``raw_energy_fn``, i.e.
+   Σ_r λ_r(t) E_r of ``models.energies`` with the time weights S50–S52 and the S45 gate at
+   Algorithm S1's uniform π^(Q)), on the storyboards' stored 3D proxies (the sampler swaps in
+   the aligner's lifts; which targets the energies pull towards does not change the operator
+   being measured).
 3. States along sampling paths: z_t = (1 − t) z_0 + t z_1 (Eq. S4), z_0 the frozen VQ-VAE's
    encoding of each val clip, z_1 ~ N(0, I) (seeded), at every ``--ts`` value. At each state:
    M = D(z_t), ∇_M E by autograd, then the exact ∇_z E(D(z)) = (∂D/∂z)ᵀ ∇_M E and each B_ρ ∇_M E.
@@ -62,15 +64,15 @@ from typing import Callable  # noqa: E402
 import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from energies import batch_conditions, batched_energies, clip_inputs  # noqa: E402
 from teacher_fit import build_data, train_within  # noqa: E402
 
 from sketch2colab.datasets.motion_shards import load_motion_folder, load_motion_objects  # noqa: E402
-from sketch2colab.models import energies as E  # noqa: E402
 from sketch2colab.models.decoder_api import FrozenDecoder  # noqa: E402
-from sketch2colab.models.sampler import exact_jacobian_transpose  # noqa: E402
+from sketch2colab.models.sampler import GuidanceConfig, exact_jacobian_transpose  # noqa: E402
 from sketch2colab.models.surrogate import HUMAN_KEYS, batch_cosine, motion_probes  # noqa: E402
+from sketch2colab.pipelines.student_guidance import raw_energy_fn, storyboard_targets  # noqa: E402
 from sketch2colab.pipelines.training.stage_surrogate import FrozenSurrogate, rf_states  # noqa: E402
+from sketch2colab.storyboard.shards import load_storyboard_folder  # noqa: E402
 
 KEYS = ("positions", "rotations_6d", "object_poses", "object_anchors")
 TARGET_SPEEDUP, TARGET_COSINE = 5.0, 0.9
@@ -98,22 +100,42 @@ def encode(decoder: FrozenDecoder, clips: list) -> tuple[torch.Tensor, torch.Ten
     return torch.cat(zs), torch.cat(masks)
 
 
-def energy_gradients(motion: dict, conditions: dict, t: float) -> tuple[torch.Tensor, dict]:
+Energy = Callable[[dict, float], torch.Tensor]  # (decoded motion, t) -> (B,) Σ_r λ_r(t) E_r
+
+
+def guidance_energy(clips: list, storyboard_dir: str, objects: dict, decoder: FrozenDecoder,
+                    num_states: int = 3) -> Energy:
+    """The sampler's raw energy on the clips' own storyboards (module docstring, step 2)."""
+    boards = {sb.clip_id: sb for sb in load_storyboard_folder(storyboard_dir, "val")}
+    missing = [c.clip_id for c in clips if c.clip_id not in boards]
+    if missing:
+        raise SystemExit(f"{storyboard_dir}: no val storyboard for {missing[:3]}")
+    c = decoder.config
+    targets = storyboard_targets([boards[clip.clip_id] for clip in clips], objects, [clip.object_names for clip in clips],
+                                 None, None, c.max_humans, c.max_objects, "cpu")
+    energy = raw_energy_fn(targets, GuidanceConfig())
+    frames = clips[0].num_frames // 2 ** c.num_down
+
+    def total(motion: dict, t: float) -> torch.Tensor:
+        pi = torch.full((len(clips), frames, num_states), 1.0 / num_states)  # Algorithm S1's π^(Q)
+        return energy(motion, torch.full((len(clips),), t), pi)
+
+    return total
+
+
+def energy_gradients(motion: dict, energy: Energy, t: float) -> tuple[torch.Tensor, dict]:
     """(B,) Σ_r λ_r(t) E_r of the decoded motion and its gradient ∇_M by motion key."""
-    conditions = {**conditions, "t": torch.full_like(conditions["t"], t)}
-    m = {"positions": motion["positions"], "rotations_6d": motion["rotations_6d"],
-         "object_poses": motion["object_poses"], "anchors": motion["object_anchors"]}
-    total, _ = batched_energies(m, conditions, E.DEFAULT_CONFIG)
+    total = energy(motion, t)
     grads = torch.autograd.grad(total.sum(), [motion[k] for k in KEYS], retain_graph=True, allow_unused=True)
     return total, {k: torch.zeros_like(motion[k]) if g is None else g for k, g in zip(KEYS, grads)}
 
 
 def measure_state(decoder: FrozenDecoder, surrogates: dict, z0: torch.Tensor, z: torch.Tensor,
-                  mask: torch.Tensor, conditions: dict, t: float) -> dict[str, dict[str, torch.Tensor]]:
+                  mask: torch.Tensor, energy: Energy, t: float) -> dict[str, dict[str, torch.Tensor]]:
     """Cosines and norm ratios against the exact ∇_z E(D(z)) at the states z (B, T, V, d)."""
     z = z.detach().requires_grad_(True)
     motion = decoder.decode(z, mask)
-    _, grads = energy_gradients(motion, conditions, t)
+    _, grads = energy_gradients(motion, energy, t)
     exact = exact_jacobian_transpose(z, motion, grads)
     probes = motion_probes(motion, mask, decoder.config.max_humans, 1.0, torch.Generator().manual_seed(5))
     exact_probe = exact_jacobian_transpose(z, motion, probes)
@@ -164,11 +186,11 @@ def median_ms(fn: Callable[[], object], repeats: int) -> float:
 
 
 def time_products(decoder: FrozenDecoder, surrogate: FrozenSurrogate, z: torch.Tensor, mask: torch.Tensor,
-                  conditions: dict, t: float, repeats: int) -> dict[str, float]:
+                  energy: Energy, t: float, repeats: int) -> dict[str, float]:
     """ms of the Jacobian product alone and of the whole u_raw, exact vs B_ρ."""
     zg = z.detach().requires_grad_(True)
     motion = decoder.decode(zg, mask)
-    _, grads = energy_gradients(motion, conditions, t)
+    _, grads = energy_gradients(motion, energy, t)
     out = {"vjp": median_ms(lambda: exact_jacobian_transpose(zg, motion, grads), repeats)}
     with torch.no_grad():
         out["b_rho"] = median_ms(lambda: surrogate(zg, motion, grads, mask), repeats)
@@ -176,13 +198,13 @@ def time_products(decoder: FrozenDecoder, surrogate: FrozenSurrogate, z: torch.T
     def exact_step() -> torch.Tensor:
         zz = z.detach().requires_grad_(True)
         m = decoder.decode(zz, mask)
-        return exact_jacobian_transpose(zz, m, energy_gradients(m, conditions, t)[1])
+        return exact_jacobian_transpose(zz, m, energy_gradients(m, energy, t)[1])
 
     def surrogate_step() -> torch.Tensor:
         with torch.no_grad():
             m = decoder.decode(z, mask)
         leaves = {k: v.detach().requires_grad_(True) for k, v in m.items()}
-        grads_m = energy_gradients(leaves, conditions, t)[1]
+        grads_m = energy_gradients(leaves, energy, t)[1]
         with torch.no_grad():
             return surrogate(z, leaves, grads_m, mask)
 
@@ -273,8 +295,7 @@ def main() -> None:
     info = next(iter(surrogates.values())).info
     frames = info["data"]["window_frames"]
     clips, objects = load_clips(info["data"]["motion_dir"], frames, args.clips)
-    entries = [clip_inputs(c, objects[c.object_names[0]], seed=i, cfg=E.DEFAULT_CONFIG) for i, c in enumerate(clips)]
-    conditions = batch_conditions(entries, torch.float32)
+    energy = guidance_energy(clips, info["data"]["storyboard_dir"], objects, decoder)
     z0, mask = encode(decoder, clips)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); VQ-VAE {info['vqvae_checkpoint']} "
           f"(latent {tuple(z0.shape[1:])}); {len(clips)} val clips x {frames} frames, 2 humans + 1 object")
@@ -283,19 +304,19 @@ def main() -> None:
     gen = torch.Generator().manual_seed(args.seed)
     ts = [float(t) for t in args.ts.split(",")]
     per_t = {t: measure_state(decoder, surrogates, z0, rf_states(z0, mask, torch.full((len(clips),), t), gen),
-                              mask, conditions, t) for t in ts}
+                              mask, energy, t) for t in ts}
     summarise(per_t, list(surrogates) + ["exact Jacobian at z_0", "exact, no entity mixing"])
-    report_timing(args, decoder, surrogates, z0, mask, conditions, per_t)
+    report_timing(args, decoder, surrogates, z0, mask, energy, per_t)
 
 
-def report_timing(args, decoder, surrogates, z0, mask, conditions, per_t) -> None:
+def report_timing(args, decoder, surrogates, z0, mask, energy, per_t) -> None:
     t = 0.5
     z = rf_states(z0, mask, torch.full((len(z0),), t), torch.Generator().manual_seed(args.seed + 1))
     print(f"\ntime, batched over {len(z0)} clips at t = {t}, median of {args.repeats} (ms):")
     print(f"{'operator':34}{'J^T product: VJP':>18}{'B_rho':>9}{'speed-up':>10}{'u_raw step: exact':>19}"
           f"{'B_rho':>9}{'speed-up':>10}{'cosine (all t)':>16}")
     for name, s in surrogates.items():
-        ms = time_products(decoder, s, z, mask, conditions, t, args.repeats)
+        ms = time_products(decoder, s, z, mask, energy, t, args.repeats)
         speed, step_speed = ms["vjp"] / ms["b_rho"], ms["step_exact"] / ms["step_b_rho"]
         cosine = float(torch.cat([per_t[x][name]["cosine"] for x in per_t]).mean())
         met = "met" if speed >= TARGET_SPEEDUP and cosine >= TARGET_COSINE else "MISSED"
