@@ -139,7 +139,7 @@ def foot_profile(clips: list) -> tuple[float, float, float]:
     low steps) over ``clips``' humans and both toes (the foot-skate metric's joints and thresholds)."""
     low_share, heights, speeds = [], [], []
     for clip in clips:
-        toes = torch.as_tensor(np.asarray(clip.positions))[:, :, list(FEET)].double()  # (H, N, 2, 3)
+        toes = torch.tensor(np.array(clip.positions, dtype=np.float64))[:, :, list(FEET)]  # (H, N, 2, 3)
         height = toes[..., 1]
         low = (height[:, :-1] < HEIGHT_THRESHOLD_M) & (height[:, 1:] < HEIGHT_THRESHOLD_M)  # (H, N-1, 2)
         speed = (toes[:, 1:, :, [0, 2]] - toes[:, :-1, :, [0, 2]]).norm(dim=-1) * float(clip.fps)
