@@ -114,7 +114,7 @@ def guidance_energy(clips: list, storyboard_dir: str, objects: dict, decoder: Fr
     targets = storyboard_targets([boards[clip.clip_id] for clip in clips], objects, [clip.object_names for clip in clips],
                                  None, None, c.max_humans, c.max_objects, "cpu")
     energy = raw_energy_fn(targets, GuidanceConfig())
-    frames = clips[0].num_frames // 2 ** c.num_down
+    frames = c.num_latent(clips[0].num_frames)
 
     def total(motion: dict, t: float) -> torch.Tensor:
         pi = torch.full((len(clips), frames, num_states), 1.0 / num_states)  # Algorithm S1's π^(Q)

@@ -52,8 +52,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from sketch2colab.datasets.motion_shards import load_motion_folder  # noqa: E402
-from sketch2colab.datasets.skeleton import FEET  # noqa: E402
-from sketch2colab.models.metrics.physics import HEIGHT_THRESHOLD_M  # noqa: E402
+from sketch2colab.models.metrics.physics import foot_steps  # noqa: E402
 from sketch2colab.pipelines.cli import main as s2c  # noqa: E402
 from sketch2colab.pipelines.evaluation.clip_metrics import clip_metrics, mean_metrics  # noqa: E402
 from sketch2colab.pipelines.generators import load_generator  # noqa: E402
@@ -136,13 +135,10 @@ def train_within(stage: str, sets: list[str], minutes: float, out: Path, calibra
 
 def foot_profile(clips: list) -> tuple[float, float, float]:
     """(share of foot-steps below the contact height, mean toe height m, mean toe speed m/s of those
-    low steps) over ``clips``' humans and both toes (the foot-skate metric's joints and thresholds)."""
+    low steps) over ``clips``' humans and both toes (the foot-skate metric's ``foot_steps``)."""
     low_share, heights, speeds = [], [], []
     for clip in clips:
-        toes = torch.tensor(np.array(clip.positions, dtype=np.float64))[:, :, list(FEET)]  # (H, N, 2, 3)
-        height = toes[..., 1]
-        low = (height[:, :-1] < HEIGHT_THRESHOLD_M) & (height[:, 1:] < HEIGHT_THRESHOLD_M)  # (H, N-1, 2)
-        speed = (toes[:, 1:, :, [0, 2]] - toes[:, :-1, :, [0, 2]]).norm(dim=-1) * float(clip.fps)
+        speed, low, height = foot_steps(torch.tensor(np.array(clip.positions, dtype=np.float64))[None], clip.fps)
         low_share.append(float(low.double().mean()))
         heights.append(float(height.mean()))
         speeds.append(float(speed[low].mean()) if bool(low.any()) else 0.0)

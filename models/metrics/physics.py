@@ -54,6 +54,31 @@ def moving_average(values: torch.Tensor, window: int) -> torch.Tensor:
     return F.avg_pool1d(padded, window, stride=1).reshape(values.shape)
 
 
+def foot_steps(positions: torch.Tensor, fps: torch.Tensor | float,
+               height_threshold: float = HEIGHT_THRESHOLD_M) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Steps 1 and 3 of the foot-skate ratio, per foot and step (module docstring).
+
+    Args:
+        positions: (B, H, T, J, 3) joints, metres, Y up with the floor at y = 0, T >= 2.
+        fps: (B,) or scalar frames per second of each clip.
+        height_threshold: contact height, metres (5 cm).
+
+    Returns:
+        speed (B, H, 2, T−1) horizontal m/s, contact (B, H, 2, T−1) bool (below the height in
+        both frames), height (B, H, 2, T) metres, of the feet ``skeleton.FEET``.
+    """
+    pos = as_float("positions", positions, (None, None, None, NUM_JOINTS, 3))
+    if pos.shape[2] < 2:
+        raise ValueError(f"foot_skate_ratio needs at least 2 frames, got {pos.shape[2]}")
+    rate = per_clip("fps", fps, pos.shape[0])
+    feet = pos[:, :, :, list(FEET)].movedim(3, 2)  # (B, H, 2, T, 3)
+    step = feet[..., 1:, :] - feet[..., :-1, :]  # (B, H, 2, T-1, 3)
+    speed = torch.linalg.vector_norm(step[..., [0, 2]], dim=-1) * rate[:, None, None, None]  # (B, H, 2, T-1)
+    height = feet[..., 1]  # (B, H, 2, T)
+    contact = (height[..., :-1] < height_threshold) & (height[..., 1:] < height_threshold)
+    return speed, contact, height
+
+
 def foot_skate_ratio(positions: torch.Tensor, fps: torch.Tensor | float,
                      height_threshold: float = HEIGHT_THRESHOLD_M,
                      speed_threshold: float = SPEED_THRESHOLD_MPS,
@@ -70,16 +95,8 @@ def foot_skate_ratio(positions: torch.Tensor, fps: torch.Tensor | float,
     Returns:
         (B,) share of the T−1 steps that skate, in [0, 1], averaged over humans.
     """
-    pos = as_float("positions", positions, (None, None, None, NUM_JOINTS, 3))
-    if pos.shape[2] < 2:
-        raise ValueError(f"foot_skate_ratio needs at least 2 frames, got {pos.shape[2]}")
-    rate = per_clip("fps", fps, pos.shape[0])
-    feet = pos[:, :, :, list(FEET)].movedim(3, 2)  # (B, H, 2, T, 3)
-    step = feet[..., 1:, :] - feet[..., :-1, :]  # (B, H, 2, T-1, 3)
-    speed = torch.linalg.vector_norm(step[..., [0, 2]], dim=-1) * rate[:, None, None, None]  # (B, H, 2, T-1)
+    speed, contact, _ = foot_steps(positions, fps, height_threshold)
     speed_avg = moving_average(speed, avg_window)  # (B, H, 2, T-1)
-    height = feet[..., 1]  # (B, H, 2, T)
-    contact = (height[..., :-1] < height_threshold) & (height[..., 1:] < height_threshold)
     skating = contact & (speed > speed_threshold) & (speed_avg > speed_threshold)  # (B, H, 2, T-1)
     skating_step = skating.any(dim=2).to(torch.float64)  # (B, H, T-1)
     return skating_step.mean(dim=2).mean(dim=1)
