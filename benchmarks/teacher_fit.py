@@ -13,13 +13,19 @@ and CFG ω = 1.6 (``--guidance-weight``; S4.4's range is 1.4–1.8), and prints 
     (c) the VQ-VAE reconstruction of the ground truth (the ceiling of anything decoded),
     (d) the ground truth itself (its storyboard's own errors: the drawing's perturbation; its
         foot-skate: what planted feet score),
+    (e) the same teacher on its own storyboards with deterministic DDIM-50 (the same ε-network
+        without the ancestral sampler's injected noise: what of the foot-skate the sampler adds),
 
 Key-2D, Key-3D, Traj-2D, Traj-3D (``pipelines/evaluation/clip_metrics.py``) and foot-skate,
 then the ratios b / a (target >= 2 on Key-2D and Traj-2D: the conditions are used) and
 a / c on foot-skate (target <= 1.5). Below the table, what the foot-skate ratio is made of for
-rows (a), (c), (d) (``foot_profile``): the share of foot-steps whose toe is below the metric's
+rows (a), (c), (d), (e) (``foot_profile``): the share of foot-steps whose toe is below the metric's
 5 cm contact height, the mean toe height, and the mean horizontal toe speed of those low steps —
-feet that drag through a lowered swing count as skating, planted ones do not.
+feet that drag through a lowered swing count as skating, planted ones do not; then how much the
+motion moves (``motion_profile``): how high the toes lift (95th percentile of toe height), the
+pelvis's mean horizontal speed and the mean joint acceleration |Δ²p|. Samples that move less
+than the ground truth on all three are damped towards the mean motion, the usual failure of an
+under-trained generator, and their feet shuffle: they travel low enough to count as contact.
 
 Prerequisites come from ``--vqvae RUN`` / ``--align RUN`` when given (e.g. the runs of
 ``benchmarks/vqvae_recon.py``), otherwise they are trained here first with their own budgets
@@ -53,12 +59,14 @@ import torch  # noqa: E402
 
 from sketch2colab.datasets.motion_shards import load_motion_folder  # noqa: E402
 from sketch2colab.models.metrics.physics import foot_steps  # noqa: E402
+from sketch2colab.datasets.skeleton import FEET, PELVIS  # noqa: E402
 from sketch2colab.pipelines.cli import main as s2c  # noqa: E402
 from sketch2colab.pipelines.evaluation.clip_metrics import clip_metrics, mean_metrics  # noqa: E402
 from sketch2colab.pipelines.generators import load_generator  # noqa: E402
 from sketch2colab.pipelines.sample_stage import SampleConfig, sample_storyboards  # noqa: E402
 from sketch2colab.pipelines.training.data import collate_batch  # noqa: E402
 from sketch2colab.pipelines.training.experiment import load_experiment, run_stage  # noqa: E402
+from sketch2colab.pipelines.training.stage_vqvae import mean_acceleration  # noqa: E402
 from sketch2colab.pipelines.training.harness import latest_checkpoint  # noqa: E402
 from sketch2colab.storyboard.shards import load_storyboard_folder  # noqa: E402
 
@@ -145,6 +153,19 @@ def foot_profile(clips: list) -> tuple[float, float, float]:
     return float(np.mean(low_share)), float(np.mean(heights)), float(np.mean(speeds))
 
 
+def motion_profile(clips: list) -> tuple[float, float, float]:
+    """(95th percentile of toe height m, mean horizontal pelvis speed m/s, mean joint acceleration
+    |Δ²p| mm / frame²), each the mean over ``clips``."""
+    lifts, speeds, accels = [], [], []
+    for clip in clips:
+        pos = np.array(clip.positions, dtype=np.float64)  # (H, N, J, 3)
+        lifts.append(float(np.percentile(pos[:, :, list(FEET), 1], 95)))
+        step = np.diff(pos[:, :, PELVIS][..., [0, 2]], axis=1)  # (H, N - 1, 2)
+        speeds.append(float(np.linalg.norm(step, axis=-1).mean() * clip.fps))
+        accels.append(1e3 * float(mean_acceleration(torch.from_numpy(pos)[None]).mean()))
+    return float(np.mean(lifts)), float(np.mean(speeds)), float(np.mean(accels))
+
+
 def vqvae_reconstruction(generator, boards, refs) -> list:
     """The frozen VQ-VAE's encode -> decode of each reference clip (row c)."""
     from sketch2colab.pipelines.sample_stage import _items, generated_clip
@@ -202,6 +223,7 @@ def main() -> None:
     clips, _ = sample_storyboards(generator, [(sb, refs[sb.clip_id], 0) for sb in boards], config, "ddpm", 1000)
     print(f"DDPM-1000, ω = {args.guidance_weight:g}, on {len(boards)} clips in "
           f"{time.perf_counter() - began:.0f} s wall")
+    ddim, _ = sample_storyboards(generator, [(sb, refs[sb.clip_id], 0) for sb in boards], config, "ddim", 50)
     rolled = clips[1:] + clips[:1]  # clip i from storyboard i + 1 (module docstring)
     rows = {name: [clip_metrics(clip, refs[sb.clip_id], sb) for clip, sb in zip(generated, boards)]
             for name, generated in (("(a) own storyboards", clips), ("(b) shuffled storyboards", rolled))}
@@ -209,8 +231,9 @@ def main() -> None:
     rows["(c) VQ-VAE reconstruction"] = [clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(recon, boards)]
     truth = [refs[sb.clip_id] for sb in boards]
     rows["(d) ground truth"] = [clip_metrics(ref, ref, sb) for ref, sb in zip(truth, boards)]
-    profiles = {"(a) own storyboards": foot_profile(clips), "(c) VQ-VAE reconstruction": foot_profile(recon),
-                "(d) ground truth": foot_profile(truth)}
+    rows["(e) own storyboards, DDIM-50"] = [clip_metrics(c, refs[sb.clip_id], sb) for c, sb in zip(ddim, boards)]
+    shown = {"(a) own storyboards": clips, "(c) VQ-VAE reconstruction": recon, "(d) ground truth": truth,
+             "(e) own storyboards, DDIM-50": ddim}
 
     means = {name: mean_metrics(r) for name, r in rows.items()}
     print(f"\n{len(boards)} val clips (120 frames, CORE4D format), Average protocol")
@@ -224,8 +247,13 @@ def main() -> None:
     ratio = a["foot_skate"] / max(c["foot_skate"], 1e-9)
     print(f"teacher / VQ-VAE foot-skate: {ratio:.2f} (target <= 1.5: {'met' if ratio <= 1.5 else 'MISSED'})")
     print(f"\n{'feet (toes)':28}{'steps below 5 cm':>18}{'mean height m':>15}{'their speed m/s':>17}")
-    for name, (low, height, speed) in profiles.items():
+    for name, generated in shown.items():
+        low, height, speed = foot_profile(generated)
         print(f"{name:28}{low:18.3f}{height:15.4f}{speed:17.3f}")
+    print(f"\n{'how much it moves':28}{'toe lift p95 m':>18}{'pelvis m/s':>15}{'accel mm/fr^2':>17}")
+    for name, generated in shown.items():
+        lift, pelvis, accel = motion_profile(generated)
+        print(f"{name:28}{lift:18.4f}{pelvis:15.3f}{accel:17.2f}")
     per_clip = np.array([[r["key_2d"] for r in rows[n]] for n in list(rows)[:2]])
     print(f"clips where own < shuffled on Key-2D: {int((per_clip[0] < per_clip[1]).sum())} of {len(boards)}")
 
