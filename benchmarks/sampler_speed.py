@@ -27,9 +27,11 @@ storyboard folder, on one device:
    paper reports (12.4x, A100) is one of its sizes.
 2. Times, each through ``s2c sample``'s own batch function (``sample_storyboards``: collate,
    lift, sample, decode), after one untimed warm-up call of the same sampler:
-   the student Heun-30 and Heun-60 (CTMC + B_ρ), Heun-30 with the exact VJP
-   (``guidance.jacobian=exact``), Heun-30 unguided (η = 0, no CTMC: the solver alone), and
-   the teacher DDPM-1000 (the baseline).
+   the student Heun-30 and Heun-60 (CTMC + B_ρ), Heun-30 with the raw energies on the clean
+   estimate (``guidance.raw_energy_at=estimate``, not the paper's line 11: that decode is the
+   one the S12 distance cache makes, so a stage decodes once instead of twice), Heun-30 with the
+   exact VJP (``guidance.jacobian=exact``), Heun-30 unguided (η = 0, no CTMC: the solver alone),
+   and the teacher DDPM-1000 (the baseline).
 3. Prints wall seconds and CPU seconds (``time.process_time``, all threads) per clip for each,
    and the ratios against DDPM-1000 (wall and CPU), with the 15× goal for Heun-30.
 
@@ -75,6 +77,9 @@ from sketch2colab.storyboard.shards import load_storyboard_folder  # noqa: E402
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TARGET = 15.0
 STAGES = ("vqvae", "align", "teacher", "ctmc", "surrogate", "student")
+
+
+ESTIMATE_ROW = "student Heun-30, CTMC + B_rho, E at estimate"
 
 
 def short_run_settings(config: str, stage: str, batch: int) -> list[str]:
@@ -228,6 +233,8 @@ def main() -> None:
           f"  teacher {teacher.folder} ({describe(teacher)})")
     rows = [("student Heun-30, CTMC + B_rho", student, "heun", 30),
             ("student Heun-60, CTMC + B_rho", student, "heun", 60),
+            (ESTIMATE_ROW, load_generator(student_run, args.device, ["guidance.jacobian=surrogate", "guidance.ctmc=true",
+                                                                     "guidance.raw_energy_at=estimate"]), "heun", 30),
             ("student Heun-30, CTMC + exact VJP",
              load_generator(student_run, args.device, ["guidance.jacobian=exact"]), "heun", 30),
             ("student Heun-30, unguided, no CTMC",
@@ -235,8 +242,8 @@ def main() -> None:
                                                        "guidance.eta_lat=0", "guidance.ctmc=false"]), "heun", 30),
             ("teacher DDPM-1000 (baseline)", teacher, "ddpm", 1000)]
     print(f"\none call of each part of a solver step on the batch (ms, median of 3; a guided Heun step makes 2 "
-          f"velocity, 4 decode, 2 energy + ∇ and 2 B_rho calls, and a CTMC step every "
-          f"{student.sampling.guidance.ctmc_stride} steps):")
+          f"velocity, 4 decode (2 with the energies at the estimate), 2 energy + ∇ and 2 B_rho calls, and a CTMC "
+          f"step every {student.sampling.guidance.ctmc_stride} steps):")
     for name, ms in part_times(student, jobs, objects, args.device).items():
         print(f"  {name:44}{ms:10.1f}")
     results = {}
@@ -244,12 +251,16 @@ def main() -> None:
         results[name] = timed(generator, jobs, objects, sampler, steps, args.device)
         print(f"  timed {name}: {results[name][0]:.3f} s wall, {results[name][1]:.3f} s CPU per clip", flush=True)
     base_wall, base_cpu = results[rows[-1][0]]
-    print(f"\n{'sampler':38}{'wall s/clip':>12}{'CPU s/clip':>12}{'DDPM/this wall':>16}{'DDPM/this CPU':>15}")
+    print(f"\n{'sampler':44}{'wall s/clip':>12}{'CPU s/clip':>12}{'DDPM/this wall':>16}{'DDPM/this CPU':>15}")
     for name, (wall, cpu) in results.items():
-        print(f"{name:38}{wall:12.3f}{cpu:12.3f}{base_wall / wall:15.1f}x{base_cpu / cpu:14.1f}x")
+        print(f"{name:44}{wall:12.3f}{cpu:12.3f}{base_wall / wall:15.1f}x{base_cpu / cpu:14.1f}x")
     speed = base_wall / results[rows[0][0]][0]
     print(f"\nHeun-30 guided vs DDPM-1000: {speed:.1f}x (wall), {base_cpu / results[rows[0][0]][1]:.1f}x (CPU); "
           f"goal >= {TARGET:g}x: {'met' if speed >= TARGET else 'MISSED'} (paper, A100: 12.4x)")
+    speed = base_wall / results[ESTIMATE_ROW][0]
+    print(f"the same with the raw energies at the clean estimate (not the paper's Algorithm S1 line 11): "
+          f"{speed:.1f}x (wall), {base_cpu / results[ESTIMATE_ROW][1]:.1f}x (CPU); "
+          f"goal >= {TARGET:g}x: {'met' if speed >= TARGET else 'MISSED'}")
 
 
 if __name__ == "__main__":

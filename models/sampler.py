@@ -32,8 +32,10 @@ Algorithm S1, line by line (``sample``):
 
 Where the raw energies are evaluated (``GuidanceConfig.raw_energy_at``). Algorithm S1 decodes the
 current state, M = D(z^(q)) (``"state"``, the default: the paper). ``"estimate"`` decodes the
-flow's clean estimate instead, M = D(ẑ_0) with ẑ_0 = z − t v_mix (the estimate the S12 distance
-cache already decodes), and applies u_raw = −(∂D/∂z)ᵀ ∇_M E at ẑ_0 to z, taking ∂ẑ_0/∂z ≈ I (no
+flow's clean estimate instead, M = D(ẑ_0) with ẑ_0 = z − t v_mix clamped to ±5 (standardised
+units) — exactly the estimate the S12 distance cache decodes, so that cache takes its D_q from
+this decode (``SamplerParts.estimate_distances``) and a stage makes one decode instead of two —
+and applies u_raw = −(∂D/∂z)ᵀ ∇_M E at ẑ_0 to z, taking ∂ẑ_0/∂z ≈ I (no
 backpropagation through the network), as training-free guidance of diffusion models does
 (Chung et al. 2023, "DPS", with that Jacobian dropped). Why offer it: D of a half-noise state is not
 the motion the sampler will end at, so early in the solve the state's energies steer towards
@@ -59,7 +61,9 @@ from typing import Callable
 import torch
 
 from sketch2colab.datasets.errors import ConfigError
+from sketch2colab.models.denoiser.distances import ESTIMATE_CLAMP
 from sketch2colab.models.energies import clip_per_clip_norm
+from sketch2colab.models.flow import clean_estimate
 
 # velocity(z, t, pi, distances) -> v_mix (B, T, V, d), CFG already applied
 Velocity = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None], torch.Tensor]
@@ -75,6 +79,8 @@ JacobianTranspose = Callable[[torch.Tensor, dict, dict], torch.Tensor]
 CTMCStep = Callable[[torch.Tensor, torch.Tensor, dict, torch.Tensor, float], torch.Tensor]
 # distances(z, v, t) -> D_q for S12 from the clean estimate (or None)
 Distances = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor | None]
+# estimate_distances(motion) -> the D_q ``distances`` gives, from the decode of its (clamped) estimate
+EstimateDistances = Callable[[dict], torch.Tensor]
 
 MOTION_KEYS = ("positions", "rotations_6d", "object_poses", "object_anchors")
 RAW_ENERGY_AT = ("state", "estimate")  # where u_raw decodes (GuidanceConfig.raw_energy_at)
@@ -143,6 +149,9 @@ class SamplerParts:
     ``jacobian_transpose`` None means the exact VJP through the decoder's graph. A B_ρ that
     never differentiates the decode sets ``decode_without_graph``: D(z) is then evaluated
     without autograd and ∇_M E taken at detached copies (what makes the surrogate cheap).
+    ``estimate_distances`` (optional, with ``distances``) lets ``raw_energy_at = "estimate"``
+    reuse its decode of the clamped clean estimate for D_q: it must return what ``distances``
+    would for the same estimate.
     """
 
     velocity: Velocity
@@ -155,6 +164,7 @@ class SamplerParts:
     num_states: int = 1
     distances: Distances | None = None
     decode_without_graph: bool = False
+    estimate_distances: EstimateDistances | None = None
 
 
 @dataclass
@@ -216,9 +226,10 @@ class GuidedHeunSampler:
 
     def _guidance(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, trace: SamplerTrace | None,
                   v: torch.Tensor | None) -> tuple[torch.Tensor, dict | None]:
-        """(:meth:`guidance`, D(z) detached when the raw energies decoded the state z, else None)."""
+        """(:meth:`guidance`, the raw energies' decode detached — of the state z or of the clamped
+        estimate, as ``raw_energy_at`` says — or None when they decoded nothing)."""
         p, c = self.parts, self.config
-        total, state_motion = torch.zeros_like(z), None
+        total, decoded = torch.zeros_like(z), None
         need_raw = p.raw_energy is not None and c.eta_raw > 0
         need_lat = p.latent_energy is not None and c.eta_lat > 0
         if not (need_raw or need_lat or trace is not None):
@@ -228,11 +239,10 @@ class GuidedHeunSampler:
             if c.raw_energy_at == "estimate":
                 if v is None:
                     raise ValueError('raw_energy_at = "estimate" needs v_mix at z')
-                at = z - t.view(-1, *([1] * (z.dim() - 1))).to(z) * v  # ẑ_0; ∂ẑ_0/∂z taken as I
+                at = clean_estimate(z, t, v).clamp(-ESTIMATE_CLAMP, ESTIMATE_CLAMP)  # ∂ẑ_0/∂z taken as I
             field_raw, motion = self._raw_field(at, t, pi, need_raw, trace)
             total = total + field_raw
-            if c.raw_energy_at == "state":
-                state_motion = {k: m.detach() for k, m in motion.items()}
+            decoded = {k: m.detach() for k, m in motion.items()}
         if p.latent_energy is not None and (need_lat or trace is not None):
             with torch.enable_grad():
                 zg = z.detach().requires_grad_(need_lat)
@@ -242,7 +252,7 @@ class GuidedHeunSampler:
                 if need_lat:
                     u_lat = -torch.autograd.grad(lat.sum(), zg)[0]  # Eq. (S37)
                     total = total + c.eta_lat * u_lat.detach()
-        return total * p.entity_mask[:, None, :, None].to(z.dtype), state_motion
+        return total * p.entity_mask[:, None, :, None].to(z.dtype), decoded
 
     def _raw_field(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, need: bool,
                    trace: SamplerTrace | None) -> tuple[torch.Tensor, dict]:
@@ -272,10 +282,21 @@ class GuidedHeunSampler:
 
     def _drift(self, z: torch.Tensor, t: torch.Tensor, pi: torch.Tensor | None, distances: torch.Tensor | None,
                trace: SamplerTrace | None) -> tuple[torch.Tensor, torch.Tensor, dict | None]:
-        """(drift, v_mix, D(z) detached or None: see :meth:`_guidance`)."""
+        """(drift, v_mix, the raw energies' decode or None: see :meth:`_guidance`)."""
         v = self.parts.velocity(z, t, pi, distances)
-        field, state_motion = self._guidance(z, t, pi, trace, v)
-        return v - field, v, state_motion
+        field, decoded = self._guidance(z, t, pi, trace, v)
+        return v - field, v, decoded
+
+    def _next_distances(self, z: torch.Tensor, v: torch.Tensor, t: torch.Tensor,
+                        decoded: dict | None) -> torch.Tensor | None:
+        """D_q for the next evaluation, from the clean estimate z − t v (S12; models/denoiser/distances.py):
+        taken from the raw energies' decode when they decoded that estimate, else decoded here."""
+        p = self.parts
+        if p.distances is None:
+            return None
+        if decoded is not None and self.config.raw_energy_at == "estimate" and p.estimate_distances is not None:
+            return p.estimate_distances(decoded)
+        return p.distances(z, v, t)
 
     @torch.no_grad()
     def sample(self, z: torch.Tensor, steps: int,
@@ -301,19 +322,18 @@ class GuidedHeunSampler:
         for q in range(steps, 0, -1):
             t_q = torch.full((b,), q * delta, device=z.device, dtype=z.dtype)
             t_prev = torch.full((b,), (q - 1) * delta, device=z.device, dtype=z.dtype)
-            d1, v1, motion = self._drift(z, t_q, pi, distances, trace if trace_energies else None)
+            d1, v1, decoded = self._drift(z, t_q, pi, distances, trace if trace_energies else None)
             pi_next = pi
             if pi is not None and q % c.ctmc_stride == 0:  # after line 10's v_mix, which reads π^(q)
+                motion = decoded if c.raw_energy_at == "state" else None
                 if motion is None:  # the raw energies did not decode the state: decode it here
                     motion = _detached_decode(p, z, False)
                 pi_next = p.ctmc_step(pi, z, motion, t_q, delta)  # Eq. (S43)
-            if p.distances is not None:
-                distances = p.distances(z, v1, t_q)
+            distances = self._next_distances(z, v1, t_q, decoded)
             z_pred = z - delta * d1  # line 14
-            d2, v2 = self.drift(z_pred, t_prev, pi_next, distances)
+            d2, v2, decoded = self._drift(z_pred, t_prev, pi_next, distances, None)
             z = z - delta * 0.5 * (d1 + d2)  # line 15
-            if p.distances is not None:
-                distances = p.distances(z_pred, v2, t_prev)
+            distances = self._next_distances(z_pred, v2, t_prev, decoded)
             pi = pi_next
             if pi is not None:
                 trace.occupancy.append(pi.detach())

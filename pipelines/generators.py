@@ -22,7 +22,7 @@ from sketch2colab.datasets.errors import InputFormatError
 from sketch2colab.models.align import condition_masks, latent_energy
 from sketch2colab.models.denoiser import DenoiserConfig, build_conditions
 from sketch2colab.models.evaluator_text import TextEmbeddingCache
-from sketch2colab.models.denoiser.distances import distances_from_estimate
+from sketch2colab.models.denoiser.distances import distances_from_decode, distances_from_estimate
 from sketch2colab.models.diffusion import VPConfig
 from sketch2colab.models.flow import clean_estimate
 from sketch2colab.models.sampler import GuidedHeunSampler, SamplerParts, micro_langevin
@@ -201,8 +201,11 @@ class StudentGenerator(RunGenerator):
         names = request.object_names or [() for _ in request.storyboards]
         targets = storyboard_targets(request.storyboards, request.objects, names, None if self.oracle else s2d,
                                      batch["tr_mask"], c.max_humans, c.max_objects, self.device)
+        def estimate_distances(motion):  # the same D_q from the raw energies' decode of that estimate
+            return distances_from_decode(motion, self.latent_shape[0])
+
         parts = SamplerParts(velocity=velocity, decode=decode, entity_mask=mask, latent_energy=lat_energy,
-                             distances=distances)
+                             distances=distances, estimate_distances=estimate_distances)
         return guided_parts(parts, self.runs, targets, self.sampling.guidance)
 
     def build_sampler(self, request: SampleRequest) -> GuidedHeunSampler:

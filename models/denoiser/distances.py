@@ -12,6 +12,9 @@ use **self-conditioning on the model's own clean estimate**:
   teacher's samplers evaluate once per solver step; the student's Heun sampler twice, so its
   predictor's estimate gives the corrector's D and the corrector's the next step's predictor's
   (``models/sampler.py``). The first evaluation has no estimate yet and runs with D = 0.
+  With ``guidance.raw_energy_at = "estimate"`` the raw energies decode that same clamped
+  estimate, so the sampler takes D from their decode (:func:`distances_from_decode`) instead of
+  decoding it twice.
 - at training time, with probability ``self_condition`` a first no-grad pass (D = 0) gives
   ẑ_0, decoded the same way; otherwise D = 0 — the same two situations the sampler meets.
 
@@ -47,9 +50,12 @@ def entity_distances(positions: torch.Tensor, num_steps: int) -> torch.Tensor:
     return diff.norm(dim=-1)
 
 
+ESTIMATE_CLAMP = 5.0  # standardised units; the estimate a D_q decodes is clamped to ± this
+
+
 @torch.no_grad()
 def distances_from_estimate(decode, z0_hat: torch.Tensor, entity_mask: torch.Tensor,
-                            clamp: float = 5.0) -> torch.Tensor:
+                            clamp: float = ESTIMATE_CLAMP) -> torch.Tensor:
     """D_q of a clean-latent estimate: decode (no grad), entity positions, pooled distances.
 
     Args:
@@ -59,4 +65,11 @@ def distances_from_estimate(decode, z0_hat: torch.Tensor, entity_mask: torch.Ten
         entity_mask: (B, V).
     """
     motion = decode(z0_hat.clamp(-clamp, clamp), entity_mask)
-    return entity_distances(entity_positions(motion), z0_hat.shape[1])
+    return distances_from_decode(motion, z0_hat.shape[1])
+
+
+@torch.no_grad()
+def distances_from_decode(motion: dict[str, torch.Tensor], num_steps: int) -> torch.Tensor:
+    """D_q (B, T_lat, V, V) of an estimate already decoded (``decode(clamped ẑ_0)``'s motion dict):
+    what :func:`distances_from_estimate` returns for it, without decoding it again."""
+    return entity_distances(entity_positions(motion), num_steps)

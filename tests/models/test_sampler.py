@@ -121,6 +121,47 @@ def test_the_ctmc_reuses_the_guidance_decode_of_the_state(raw):
         assert any(torch.equal(z, seen) for seen in decoded)
 
 
+def test_raw_energy_at_estimate_shares_its_decode_with_the_distance_cache():
+    """With raw_energy_at = "estimate" the S12 cache takes D_q from the raw energies' decode of the
+    clamped clean estimate: the same samples (bit for bit) as decoding that estimate a second
+    time, with one decode per stage instead of two; the estimate is clamped to ±5 in both."""
+    from sketch2colab.models.flow import clean_estimate
+
+    def toy_distances(motion):
+        return motion["positions"].mean(dim=(2, 3))  # (B, 2): stands in for D_q
+
+    def run(share: bool):
+        decoded, given = [], []
+
+        def counting_decode(z, mask):
+            decoded.append(z.clone())
+            return decode(z, mask)
+
+        def velocity(z, t, pi, d):
+            given.append(None if d is None else d.clone())
+            return 0.5 * z - 3.0 * t[:, None, None, None] * z + (0 if d is None else d.sum(-1)[:, None, None, None])
+
+        def distances(z, v, t):
+            return toy_distances(counting_decode(clean_estimate(z, t, v).clamp(-5.0, 5.0), None))
+
+        sampler = GuidedHeunSampler(
+            SamplerParts(velocity=velocity, decode=counting_decode, entity_mask=torch.ones(B, V, dtype=torch.bool),
+                         raw_energy=raw_energy, distances=distances,
+                         estimate_distances=toy_distances if share else None),
+            GuidanceConfig(eta_raw=0.5, eta_lat=0.0, raw_energy_at="estimate"))
+        torch.manual_seed(4)
+        z, _, _ = sampler.sample(4.0 * torch.randn(B, T, V, D), 5)
+        return z, decoded, given
+
+    shared, apart = run(True), run(False)
+    assert any(bool((seen.abs() == 5.0).any()) for seen in shared[1])  # the clamp was active
+    torch.testing.assert_close(shared[0], apart[0], rtol=0, atol=0)
+    assert len(shared[2]) == len(apart[2]) == 10 and shared[2][0] is None
+    for mine, theirs in zip(shared[2][1:], apart[2][1:]):
+        torch.testing.assert_close(mine, theirs, rtol=0, atol=0)
+    assert (len(shared[1]), len(apart[1])) == (2 * 5, 4 * 5)
+
+
 def test_u_raw_is_clipped_to_five_per_clip():
     huge = lambda motion, t, pi: 1e6 * raw_energy(motion, t, pi)  # noqa: E731
     sampler = GuidedHeunSampler(parts(raw_energy=huge), GuidanceConfig(eta_raw=1.0, eta_lat=0.0))

@@ -225,6 +225,20 @@ def test_one_guided_step_with_the_surrogate_descends_where_b_rho_is_a_descent_di
     assert bool((e_guided[descending] < e_plain[descending]).all()), (alignment, e_guided, e_plain)
 
 
+def test_the_students_estimate_distances_are_its_distances_from_the_shared_decode(runs):
+    """SamplerParts' contract: estimate_distances(D(clamped ẑ_0)) = distances(z, v, t), which decodes
+    the same estimate (positions only) itself; v is scaled so that the ±5 clamp bites."""
+    sampler, z = _sampler(runs, "guidance.raw_energy_at=estimate")
+    p = sampler.parts
+    v = 8.0 * torch.randn(z.shape, generator=torch.Generator().manual_seed(1)) * p.entity_mask[:, None, :, None]
+    t = torch.full((z.shape[0],), 0.9)
+    estimate = z - 0.9 * v
+    assert bool((estimate.abs() > 5).any())
+    with torch.no_grad():
+        shared = p.estimate_distances(p.decode(estimate.clamp(-5, 5), p.entity_mask))
+        torch.testing.assert_close(shared, p.distances(z, v, t))
+
+
 def test_the_ctmc_updates_every_stride_steps_and_holds_pi_between(runs):
     sampler, z = _sampler(runs, "guidance.eta_raw=0", "guidance.eta_lat=0")  # the schedule alone
     calls = []
