@@ -201,6 +201,7 @@ class StudentGenerator(RunGenerator):
         names = request.object_names or [() for _ in request.storyboards]
         targets = storyboard_targets(request.storyboards, request.objects, names, None if self.oracle else s2d,
                                      batch["tr_mask"], c.max_humans, c.max_objects, self.device)
+
         def estimate_distances(motion):  # the same D_q from the raw energies' decode of that estimate
             return distances_from_decode(motion, self.latent_shape[0])
 
