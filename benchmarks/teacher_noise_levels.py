@@ -8,22 +8,28 @@ For a teacher run and the val clips of a motion + storyboard folder (e.g. ``teac
    against the clip's encoding z_0, and the RMS of ẑ_0 (the data's is about 1: the latents are
    standardised);
 2. per sampler given with ``--sample`` (``ddim:K`` or ``ddpm:1000``, CFG ω = ``--guidance-weight``),
-   the same clips sampled with their own storyboards: RMS and max |z| of the sample, its decoded
-   MPJPE against the reference (world frame, mm), the mean decoded |Δ²p| (mm / frame²) and its
-   ratio to the ground truth's, and the foot-skate ratio, next to the VQ-VAE reconstruction's.
+   the same clips sampled with their own storyboards (``s2c sample``'s seeds, so ``ddpm:1000`` is
+   ``teacher_fit.py``'s row (a) for the same run and ω): RMS, max |z| and temporal roughness (mean
+   squared difference of consecutive latent steps) of the sample, its decoded MPJPE against the
+   reference (world frame, mm), the mean decoded |Δ²p| (mm / frame²) and its ratio to the ground
+   truth's, and the foot-skate ratio, next to the VQ-VAE reconstruction's; under each sample the
+   same latent requantised onto the frozen quantiser's code lattice (``FrozenDecoder.quantize``,
+   what latent diffusion does with VQ latents before decoding), and under the reconstruction the
+   encoded clips plus white noise σ ε for each ``--sigmas`` (standardised units). If the decoder
+   turned small latent errors into sliding feet, noise of the size the samples deviate by would
+   reproduce their skate and requantising would remove part of it.
 
 An ε-network must reproduce z_τ in ε̂ to within a few per cent near τ = 1, where ẑ_0 multiplies
 ε̂'s error by up to 1 / √ᾱ_T ≈ 160; a v-network (``diffusion.prediction = "v"``) does not
 (``models/diffusion.py`` VPConfig).
 
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/teacher_noise_levels.py --run RUN --motion MOTION
---storyboard SB [--clips 10] [--sample ddim:50 --sample ddpm:1000] [--guidance-weight 1.6]``
+--storyboard SB [--clips 10] [--sample ddim:50 --sample ddpm:1000] [--guidance-weight 1.6] [--sigmas 0.1 0.3]``
 """
 
 from __future__ import annotations
 
 import os
-import sys
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
@@ -52,7 +58,8 @@ def decoded_row(name: str, motion: dict, truth: torch.Tensor, fps: torch.Tensor,
     accel = float(mean_acceleration(p).mean()) * 1000
     mpjpe = float((p - truth).norm(dim=-1).mean()) * 1000
     skate = float(foot_skate_ratio(p, fps).mean())
-    zs = "" if z is None else f"{float(z.pow(2).mean().sqrt()):>8.3f}{float(z.abs().max()):>8.2f}"
+    zs = "" if z is None else (f"{float(z.pow(2).mean().sqrt()):>8.3f}{float(z.abs().max()):>8.2f}"
+                               f"{float((z[:, 1:] - z[:, :-1]).pow(2).mean()):>8.3f}")
     ratio = "" if gt_accel is None else f"{accel / gt_accel:>8.2f}"
     return f"{name:24}{zs:>16}{mpjpe:>10.1f}{accel:>10.2f}{ratio:>8}{skate:>10.3f}", accel
 
@@ -67,6 +74,8 @@ def main() -> None:
     p.add_argument("--sample", action="append", default=[], metavar="SAMPLER:STEPS",
                    help="e.g. ddim:50 or ddpm:1000 (repeatable; default ddim:50)")
     p.add_argument("--guidance-weight", type=float, default=1.6)
+    p.add_argument("--sigmas", type=float, nargs="*", default=[0.1, 0.2, 0.3, 0.5],
+                   help="white-noise levels added to the encoded clips (standardised units; none: no rows)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
@@ -102,21 +111,24 @@ def main() -> None:
 
     truth = torch.as_tensor(np.stack([np.asarray(refs[sb.clip_id].positions) for sb in boards])).double()
     fps = torch.tensor([float(refs[sb.clip_id].fps) for sb in boards], dtype=torch.float64)
-    print(f"\n{'':24}{'z RMS':>8}{'max|z|':>8}{'MPJPE mm':>10}{'|d2p| mm':>10}{'/ gt':>8}{'skate':>10}")
+    print(f"\n{'':24}{'z RMS':>8}{'max|z|':>8}{'rough':>8}{'MPJPE mm':>10}{'|d2p| mm':>10}{'/ gt':>8}{'skate':>10}")
     gt_line, gt_accel = decoded_row("ground truth", {"positions": truth}, truth, fps, None, None)
     print(gt_line)
     with torch.no_grad():
         print(decoded_row("VQ-VAE reconstruction", gen._decoded(z0, mask), truth, fps, z0, gt_accel)[0])
+        for sigma in args.sigmas:
+            noisy = z0 + sigma * torch.randn(z0.shape, generator=noise_gen).to(z0) * keep
+            print(decoded_row(f"  + {sigma:g} white noise", gen._decoded(noisy, mask), truth, fps, noisy, gt_accel)[0])
     for spec in args.sample or ["ddim:50"]:
         sampler, steps = spec.split(":")
         request = sample_request(gen, jobs, seeds, sampler, int(steps), args.guidance_weight)
         began = time.perf_counter()
-        with torch.no_grad():
-            z = gen.model.sample(cond, mask, gen.latent_shape, dec.decode, request.generators, sampler, int(steps),
-                                 args.guidance_weight)
+        z, _ = gen.sample_latent(request)
         line = decoded_row(f"{spec} ({time.perf_counter() - began:.0f} s)", gen._decoded(z, mask), truth, fps,
                            z, gt_accel)[0]
         print(line, flush=True)
+        snapped = dec.quantize(z, mask)
+        print(decoded_row("  requantised", gen._decoded(snapped, mask), truth, fps, snapped, gt_accel)[0], flush=True)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ folder (it follows ``latest.json``) or one checkpoint folder — and gives:
                              STANDARDISED aggregated latent (z - μ) / σ, z = Σ_l z^(l) (Eq. S2)
     decode(z̃, mask)          z̃ -> motion in world units (Π(z) = D(z), S2.5.1), differentiable
     encode_raw / decode_raw  the same on the raw latent z
+    quantize(z̃, mask)        z̃ -> the standardised latent of its residual quantisation
     encode_clip(...)         raw MotionClip arrays -> z̃
 
 ``FrozenAligner.load(align_run_dir)`` gives the trained :class:`StoryboardAligner` of ``s2c train
@@ -178,6 +179,14 @@ class FrozenDecoder:
         """Normalised features (B, V, N, D) (``batch["features"]``), mask (B, V) -> z̃ (B, T_lat, V, d),
         standardised, exactly 0 at absent slots."""
         return self.standardize(self.encode_raw(features, entity_mask), entity_mask)
+
+    @torch.no_grad()
+    def quantize(self, z_std: torch.Tensor, entity_mask: torch.Tensor) -> torch.Tensor:
+        """z̃ (B, T_lat, V, d) -> the standardised latent of its residual quantisation Σ_l z^(l) (Eq. S2):
+        the point of the code lattice the encoder's outputs are mapped to, which a generated latent
+        need not lie on. The codebooks stay frozen."""
+        z = self.model.quantize(self.destandardize(z_std, entity_mask), entity_mask)["z"]
+        return self.standardize(z, entity_mask)
 
     def decode_raw(self, z: torch.Tensor, entity_mask: torch.Tensor | None = None,
                    rotations: bool = True) -> dict[str, torch.Tensor]:

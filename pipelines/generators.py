@@ -142,11 +142,17 @@ class TeacherGenerator(RunGenerator):
         self.default_steps = {"ddpm": self.model.schedule.num_steps, "ddim": 50}
 
     @torch.no_grad()
-    def sample(self, request: SampleRequest) -> tuple[dict[str, torch.Tensor], np.ndarray]:
-        """Decoded motion (B, ...) and (B, 0, 0) phase occupancies (the teacher has none)."""
+    def sample_latent(self, request: SampleRequest) -> tuple[torch.Tensor, torch.Tensor]:
+        """The sampled standardised latent z_0 (B, T_lat, V, d), before decoding, and the entity mask (B, V)."""
         batch, cond, mask = self._prepare(request)
         z = self.model.sample(cond, mask, self.latent_shape, self.frozen.decoder.decode_positions,
                               request.generators, request.sampler, request.steps, request.guidance_weight)
+        return z, mask
+
+    @torch.no_grad()
+    def sample(self, request: SampleRequest) -> tuple[dict[str, torch.Tensor], np.ndarray]:
+        """Decoded motion (B, ...) and (B, 0, 0) phase occupancies (the teacher has none)."""
+        z, mask = self.sample_latent(request)
         return self._decoded(z, mask), np.zeros((len(request.generators), 0, 0), np.float32)
 
 

@@ -239,6 +239,21 @@ def test_the_students_estimate_distances_are_its_distances_from_the_shared_decod
         torch.testing.assert_close(shared, p.distances(z, v, t))
 
 
+def test_the_teachers_sampled_latent_decodes_to_its_sample(runs):
+    """TeacherGenerator.sample_latent is sample before the decode: same seeds, same motion."""
+    gen = load_generator(runs["teacher"])
+    refs = {c.clip_id: c for c in load_motion_folder(runs["motion"], "val")}
+    boards = [sb for sb in load_storyboard_folder(runs["storyboard"], "val") if sb.clip_id in refs]
+    jobs = [(sb, refs[sb.clip_id], 0) for sb in boards]
+    z, mask = gen.sample_latent(sample_request(gen, jobs, range(len(boards)), "ddim", 3))
+    motion, _ = gen.sample(sample_request(gen, jobs, range(len(boards)), "ddim", 3))
+    assert z.shape == (len(boards), *gen.latent_shape) and mask.shape == (len(boards), z.shape[2])
+    with torch.no_grad():
+        decoded = gen.frozen.decoder.decode(z, mask)
+    for key, value in motion.items():
+        torch.testing.assert_close(decoded[key].float(), value, rtol=0, atol=0)
+
+
 def test_the_ctmc_updates_every_stride_steps_and_holds_pi_between(runs):
     sampler, z = _sampler(runs, "guidance.eta_raw=0", "guidance.eta_lat=0")  # the schedule alone
     calls = []

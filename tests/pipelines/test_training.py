@@ -151,6 +151,26 @@ def _val_batch(chain, decoder: FrozenDecoder, split: str = "train") -> dict:
     return collate_batch([ds[i] for i in range(len(ds))], c.max_humans, c.max_objects)
 
 
+def test_frozen_decoder_quantize_snaps_a_latent_onto_the_code_lattice(training_chain, trained):
+    """quantize(z̃) is Σ_l codebook_l[index_l] (Eq. S2) of the residual quantiser, standardised; absent
+    slots stay 0 and the codebooks do not move."""
+    decoder = FrozenDecoder.load(trained["vqvae"])
+    batch = _val_batch(training_chain, decoder)
+    mask = batch["entity_mask"].clone()
+    mask[0, 2] = False
+    z = decoder.encode(batch["features"], mask)
+    moved = z + 0.3 * torch.randn(z.shape, generator=torch.Generator().manual_seed(0)) * mask[:, None, :, None]
+    before = {k: v.clone() for k, v in decoder.state_dict().items()}
+    snapped = decoder.quantize(moved, mask)
+    assert snapped[0, :, 2].abs().max() == 0 and not torch.allclose(snapped, moved, atol=1e-3)
+    indices = decoder.model.quantize(decoder.destandardize(moved, mask), mask)["indices"]  # (B, T, V, L)
+    layers = decoder.model.quantizer.layers
+    by_hand = sum(layer.codebook[indices[..., level]] for level, layer in enumerate(layers))
+    by_hand = by_hand * mask[:, None, :, None]
+    torch.testing.assert_close(decoder.destandardize(snapped, mask), by_hand, rtol=1e-5, atol=1e-5)
+    assert all(torch.equal(before[k], v) for k, v in decoder.state_dict().items())
+
+
 def test_frozen_decoder_gives_standardised_latents(training_chain, trained):
     decoder = FrozenDecoder.load(trained["vqvae"])
     batch = _val_batch(training_chain, decoder)
