@@ -77,8 +77,6 @@ from sketch2colab.storyboard.shards import load_storyboard_folder  # noqa: E402
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TARGET = 15.0
 STAGES = ("vqvae", "align", "teacher", "ctmc", "surrogate", "student")
-
-
 ESTIMATE_ROW = "student Heun-30, CTMC + B_rho, E at estimate"
 
 

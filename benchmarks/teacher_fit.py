@@ -58,16 +58,16 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from sketch2colab.datasets.motion_shards import load_motion_folder  # noqa: E402
-from sketch2colab.models.metrics.physics import foot_steps  # noqa: E402
 from sketch2colab.datasets.skeleton import FEET, PELVIS  # noqa: E402
+from sketch2colab.models.metrics.physics import foot_steps  # noqa: E402
 from sketch2colab.pipelines.cli import main as s2c  # noqa: E402
 from sketch2colab.pipelines.evaluation.clip_metrics import clip_metrics, mean_metrics  # noqa: E402
 from sketch2colab.pipelines.generators import load_generator  # noqa: E402
 from sketch2colab.pipelines.sample_stage import SampleConfig, sample_storyboards  # noqa: E402
 from sketch2colab.pipelines.training.data import collate_batch  # noqa: E402
 from sketch2colab.pipelines.training.experiment import load_experiment, run_stage  # noqa: E402
-from sketch2colab.pipelines.training.stage_vqvae import mean_acceleration  # noqa: E402
 from sketch2colab.pipelines.training.harness import latest_checkpoint  # noqa: E402
+from sketch2colab.pipelines.training.stage_vqvae import mean_acceleration  # noqa: E402
 from sketch2colab.storyboard.shards import load_storyboard_folder  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "tiny.toml"
