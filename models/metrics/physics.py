@@ -69,7 +69,7 @@ def foot_steps(positions: torch.Tensor, fps: torch.Tensor | float,
     """
     pos = as_float("positions", positions, (None, None, None, NUM_JOINTS, 3))
     if pos.shape[2] < 2:
-        raise ValueError(f"foot_skate_ratio needs at least 2 frames, got {pos.shape[2]}")
+        raise ValueError(f"the foot steps need at least 2 frames, got {pos.shape[2]}")
     rate = per_clip("fps", fps, pos.shape[0])
     feet = pos[:, :, :, list(FEET)].movedim(3, 2)  # (B, H, 2, T, 3)
     step = feet[..., 1:, :] - feet[..., :-1, :]  # (B, H, 2, T-1, 3)
