@@ -30,6 +30,7 @@ from sketch2colab.models.energies.normalization import safe_norm
 from sketch2colab.models.energies.polyline import point_segment_distances
 
 BROADPHASE_SLACK = 1e-3  # metres added to broadphase bounds, so rounding never drops a contact
+DENSE_FRAME_SHARE = 0.35  # body_gaps measures whole frames above this share of near spheres
 
 
 class SDFGrid(NamedTuple):
@@ -285,13 +286,21 @@ def capsule_body_sdf(points: torch.Tensor, positions: torch.Tensor) -> torch.Ten
 
 def body_gaps(points: torch.Tensor, radii: torch.Tensor, positions: torch.Tensor,
               margin: torch.Tensor | None = None,
-              human_mask: torch.Tensor | None = None) -> torch.Tensor:
+              human_mask: torch.Tensor | None = None,
+              dense: bool | None = None) -> torch.Tensor:
     """Gap D_body^(h')(x) − r between spheres on body h and the other bodies h' ≠ h.
 
     Exact broadphase: every bone of body h' lies in the axis-aligned box of its joints, so a
     sphere whose centre is farther than r + max r_bone + ``margin`` (+ 1 mm slack) from that
     box has a gap > ``margin`` to body h' and is not measured (it gets +inf); the others are
     measured against all 21 bones. Loops over humans only.
+
+    The near spheres are measured one by one (each gathers its own copy of body h') while
+    they are under :data:`DENSE_FRAME_SHARE` of the spheres in the frames that hold them;
+    above that, every sphere of those frames is measured against one copy per frame and the
+    far ones are masked back to +inf. Both give the same values and gradients; the second is
+    2.3–3× cheaper forward + backward when the bodies overlap, as in a noisy or collapsed
+    decode (``benchmarks/body_gaps_speed.py``).
 
     Args:
         points: (B, H, N, M, 3) sphere centres on each body, metres.
@@ -300,6 +309,8 @@ def body_gaps(points: torch.Tensor, radii: torch.Tensor, positions: torch.Tensor
         margin: (B,) metres, the largest gap that must be exact (None: 0).
         human_mask: (B, H) bool, real humans (default: all); a padded human's spheres and
             body are left out (+inf).
+        dense: force the per-frame (True) or per-sphere (False) measurement; None chooses
+            by :data:`DENSE_FRAME_SHARE`.
 
     Returns:
         (B, H, N, M) min over h' ≠ h of the gaps, metres; exact where <= ``margin``, +inf
@@ -319,9 +330,16 @@ def body_gaps(points: torch.Tensor, radii: torch.Tensor, positions: torch.Tensor
             near = box_gap <= reach  # (B, H, N, M)
             if human_mask is not None:
                 near &= (human_mask & human_mask.roll(shift, dims=1))[:, :, None, None]
-            near = near.nonzero(as_tuple=True)  # (K,) each: b, h, n, m
-        if near[0].numel() == 0:
+            frames = near.any(-1)  # (B, H, N)
+            per_frame = dense if dense is not None else (
+                int(near.sum()) > DENSE_FRAME_SHARE * int(frames.sum()) * near.shape[-1])
+            index = (frames if per_frame else near).nonzero(as_tuple=True)  # b, h, n (, m)
+        if index[0].numel() == 0:
             continue
-        gap = capsule_body_sdf(points[near][:, None], other[near[:3]])[:, 0] - radii[near]  # (K,)
-        gaps = gaps.index_put(near, torch.minimum(gaps[near], gap))
+        if per_frame:  # (F, M): every sphere of a frame that holds a near one, against its body
+            gap = capsule_body_sdf(points[index], other[index]) - radii[index]
+            gap = torch.where(near[index], gap, float("inf"))
+        else:  # (K,): each near sphere against its own gathered body
+            gap = capsule_body_sdf(points[index][:, None], other[index[:3]])[:, 0] - radii[index]
+        gaps = gaps.index_put(index, torch.minimum(gaps[index], gap))
     return gaps

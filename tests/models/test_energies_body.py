@@ -173,17 +173,23 @@ def test_body_gaps_broadphase_equals_brute_force_with_gradients():
     pos.requires_grad_()
     radii = torch.tensor(JOINT_RADII, dtype=torch.float64).view(1, 1, 1, 22)
     margin = _t([0.02, 0.02])
-    fast = body_gaps(pos, radii, pos, margin)
     slow = torch.stack([capsule_body_sdf(pos[:, 0], pos[:, 1]),
                         capsule_body_sdf(pos[:, 1], pos[:, 0])], 1) - radii  # (B, H, N, 22)
     near = slow <= 0.02
     assert near[0].any() and not near[1].any()
-    torch.testing.assert_close(fast[near], slow[near])
-    assert (fast[~near] > 0.02).all()
     shortfall = lambda g: (0.02 - g).clamp_min(0).square().sum()  # noqa: E731
-    got, = torch.autograd.grad(shortfall(fast), pos)
     want, = torch.autograd.grad(shortfall(slow), pos)
-    torch.testing.assert_close(got, want)
+    measured = {}
+    for dense in (None, False, True):  # auto, one by one, whole frames
+        fast = body_gaps(pos, radii, pos, margin, dense=dense)
+        torch.testing.assert_close(fast[near], slow[near])
+        assert (fast[~near] > 0.02).all()
+        measured[dense] = fast.isfinite()
+        got, = torch.autograd.grad(shortfall(fast), pos)
+        torch.testing.assert_close(got, want)
+    # the per-frame pass measures whole frames but leaves the far spheres unmeasured, as the
+    # per-sphere one does: the far spheres of a frame that holds a near one stay +inf
+    assert torch.equal(measured[True], measured[False]) and not measured[True][0].all()
     masked = body_gaps(pos, radii, pos, margin, human_mask=torch.tensor([[True, False]] * 2))
     assert masked.isinf().all()  # a padded body is never measured
 
