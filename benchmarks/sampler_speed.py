@@ -21,7 +21,9 @@ storyboard folder, on one device:
    workers. Its VQ-VAE learns slowly at the paper's 2e-4 (and diverged within 20 steps at the
    tiny config's 3e-3), so after the few dozen steps a CPU allows its decoder makes no people:
    the part table prints the energies at its decode and at the ground truth, so the reader
-   sees what that costs the guided rows. Why this mode: the energies cost the
+   sees what that costs the guided rows (and, at the decode, once more with the human–human
+   broadphase measuring each near body sample on its own, as before ``body_gaps`` could
+   measure whole frames: the baseline of that change). Why this mode: the energies cost the
    same at any U-Net width, so at the tiny widths (a velocity call a few ms) they are most of a
    guided step, while at the paper's widths the network calls and decodes are; the ratio the
    paper reports (12.4x, A100) is one of its sizes.
@@ -60,6 +62,7 @@ import argparse  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
+from unittest import mock  # noqa: E402
 
 import torch  # noqa: E402
 
@@ -68,6 +71,7 @@ from teacher_fit import build_data  # noqa: E402
 
 from sketch2colab.datasets.motion_shards import load_motion_folder, load_motion_objects  # noqa: E402
 from sketch2colab.pipelines.cli import main as s2c  # noqa: E402
+from sketch2colab.models.energies import sdf  # noqa: E402
 from sketch2colab.models.sampler import MOTION_KEYS, exact_jacobian_transpose  # noqa: E402
 from sketch2colab.pipelines.generators import load_generator  # noqa: E402
 from sketch2colab.pipelines.sample_stage import SampleConfig, sample_request, sample_storyboards  # noqa: E402
@@ -162,6 +166,11 @@ def part_times(student, jobs: list, objects: dict, device: str, repeats: int = 3
         energy = parts.raw_energy(leaves, t, pi)
         torch.autograd.grad(energy.sum(), [leaves[k] for k in MOTION_KEYS if k in leaves])
 
+    def energy_and_gradient_per_sphere(of: dict) -> None:
+        """The broadphase before 0093741: every near body sample measured on its own."""
+        with mock.patch.object(sdf, "DENSE_FRAME_SHARE", float("inf")):
+            energy_and_gradient(of)
+
     def exact_vjp() -> None:
         zg = z.clone().requires_grad_(True)
         m = parts.decode(zg, mask)
@@ -171,6 +180,7 @@ def part_times(student, jobs: list, objects: dict, device: str, repeats: int = 3
     calls = {"velocity, CFG (2 passes)": lambda: parts.velocity(z, t, pi, None),
              "decode D(z)": lambda: parts.decode(z, mask),
              "raw energies + ∇_M (S22–S33) at D(z)": lambda: energy_and_gradient(motion),
+             "the same, old broadphase (sample by sample)": lambda: energy_and_gradient_per_sphere(motion),
              "raw energies + ∇_M on the clips' ground truth": lambda: energy_and_gradient(truth),
              "B_rho ∇_M E": lambda: parts.jacobian_transpose(z, motion, grads),
              "exact VJP (decode with graph + backward)": exact_vjp,
@@ -180,7 +190,7 @@ def part_times(student, jobs: list, objects: dict, device: str, repeats: int = 3
         times = []
         for _ in range(repeats):
             began = time.perf_counter()
-            with torch.enable_grad() if name.startswith(("raw", "exact")) else torch.no_grad():
+            with torch.enable_grad() if name.startswith(("raw", "the same", "exact")) else torch.no_grad():
                 call()
             if device == "cuda":
                 torch.cuda.synchronize()
