@@ -16,9 +16,10 @@ What it does, in one run:
    per-frame path existed), ``per frame`` (every sample of a frame that holds a near one,
    against one copy of the body; far samples masked back to +inf) and ``auto`` (the library's
    default: per frame above ``DENSE_FRAME_SHARE`` of near samples in those frames).
-4. Prints the share of near samples, the median ms of ``--repeats`` passes (after one warm-up)
-   for each way, the ratio per sphere / auto, and the largest difference of the gaps and of
-   the gradients between the ways (they must agree to rounding).
+4. Prints the share of near samples, the median ms of ``--repeats`` passes (after one warm-up;
+   the three ways take turns within each repeat) for each way, the ratio per sphere / auto,
+   and the largest difference of the gaps and of the gradients between the ways (they must
+   agree to rounding).
 
 Usage: ``python benchmarks/body_gaps_speed.py [--clips 2] [--repeats 5] [--threads 1]
 [--offsets 1.0 0.8 0.6 0.45 0.3 0] [--workdir DIR]``.
@@ -73,14 +74,17 @@ def forward_backward(positions: torch.Tensor, dense: bool | None) -> tuple[torch
     return gaps.detach(), grad
 
 
-def timed(positions: torch.Tensor, dense: bool | None, repeats: int) -> tuple[float, tuple]:
-    result = forward_backward(positions, dense)  # warm-up
-    times = []
+def timed(positions: torch.Tensor, repeats: int) -> dict[str, tuple[float, tuple]]:
+    """Median ms and result of each way; the ways take turns within every repeat, so a load
+    that comes and goes on a shared machine slows all three alike."""
+    results = {way: forward_backward(positions, dense) for way, dense in WAYS.items()}  # warm-up
+    times: dict[str, list[float]] = {way: [] for way in WAYS}
     for _ in range(repeats):
-        start = time.perf_counter()
-        result = forward_backward(positions, dense)
-        times.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(times), result
+        for way, dense in WAYS.items():
+            start = time.perf_counter()
+            results[way] = forward_backward(positions, dense)
+            times[way].append(time.perf_counter() - start)
+    return {way: (1e3 * statistics.median(times[way]), results[way]) for way in WAYS}
 
 
 def max_difference(a: tuple, b: tuple) -> tuple[float, float]:
@@ -121,7 +125,7 @@ def main() -> None:
     header = ("case", "near", *(f"{w} ms" for w in WAYS), "sphere/auto", "max |Δgap|, |Δgrad|")
     print("{:<24} {:>7} {:>14} {:>13} {:>8} {:>12}  {}".format(*header))
     for name, pos in cases(positions, args.offsets):
-        results = {way: timed(pos, dense, args.repeats) for way, dense in WAYS.items()}
+        results = timed(pos, args.repeats)
         near = results["per sphere"][1][0].isfinite().float().mean().item()
         diffs = [max_difference(results["per sphere"][1], results[w][1]) for w in WAYS]
         worst = max(d[0] for d in diffs), max(d[1] for d in diffs)

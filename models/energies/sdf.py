@@ -299,7 +299,7 @@ def body_gaps(points: torch.Tensor, radii: torch.Tensor, positions: torch.Tensor
     they are under :data:`DENSE_FRAME_SHARE` of the spheres in the frames that hold them;
     above that, every sphere of those frames is measured against one copy per frame and the
     far ones are masked back to +inf. Both give the same values and gradients; the second is
-    2.3–3× cheaper forward + backward when the bodies overlap, as in a noisy or collapsed
+    about 2–3× cheaper forward + backward when the bodies overlap, as in a noisy or collapsed
     decode (``benchmarks/body_gaps_speed.py``).
 
     Args:
