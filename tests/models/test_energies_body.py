@@ -189,7 +189,9 @@ def test_body_gaps_broadphase_equals_brute_force_with_gradients():
         torch.testing.assert_close(got, want)
     # the per-frame pass measures whole frames but leaves the far spheres unmeasured, as the
     # per-sphere one does: the far spheres of a frame that holds a near one stay +inf
-    assert torch.equal(measured[True], measured[False]) and not measured[True][0].all()
+    in_near_frame = measured[True].any(-1, keepdim=True)  # (B, H, N, 1)
+    assert torch.equal(measured[True], measured[False])
+    assert (in_near_frame & ~measured[True]).any()
     masked = body_gaps(pos, radii, pos, margin, human_mask=torch.tensor([[True, False]] * 2))
     assert masked.isinf().all()  # a padded body is never measured
 
