@@ -10,10 +10,10 @@ What it does, in one run:
    ``d`` metres beside the first's every frame (``--offsets``, default 1.0, 0.8, 0.6, 0.45, 0.3 and 0,
    the last one two bodies on top of each other, as in a collapsed or noisy decode).
 3. For each case: ``body_gaps`` on E_pen's capsule axis samples (3 per bone, the default
-   ``EnergyConfig.capsule_samples``) with E_sp's widest margin, forward + backward of a
-   hinge on the gaps to the joint positions, for the three ways of measuring: ``per sphere``
-   (each near sample gathers its own copy of the other body: the only way before the
-   per-frame path existed), ``per frame`` (every sample of a frame that holds a near one,
+   ``EnergyConfig.capsule_samples``) with a 4 cm margin (E_pen passes none, E_sp its
+   m_sp · s_3D), forward + backward of a hinge on the gaps to the joint positions, for the
+   three ways of measuring: ``per sphere`` (each near sample gathers its own copy of the
+   other body: the only way before the per-frame path existed), ``per frame`` (every sample of a frame that holds a near one,
    against one copy of the body; far samples masked back to +inf) and ``auto`` (the library's
    default: per frame above ``DENSE_FRAME_SHARE`` of near samples in those frames).
 4. Prints the share of near samples, the median ms of ``--repeats`` passes (after one warm-up;
@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from energies import build_clips  # noqa: E402
 
 WAYS = {"per sphere": False, "per frame": True, "auto": None}
-MARGIN = 0.04  # metres: wider than any E_sp margin m_sp · s_3D of the built-in clips
+MARGIN = 0.04  # metres, the largest gap measured exactly (E_sp passes its m_sp · s_3D here, E_pen none)
 
 
 def cases(positions: torch.Tensor, offsets: list[float]) -> list[tuple[str, torch.Tensor]]:
