@@ -13,9 +13,10 @@ What it does, in one run:
    ``EnergyConfig.capsule_samples``) with a 4 cm margin (E_pen passes none, E_sp its
    m_sp · s_3D), forward + backward of a hinge on the gaps to the joint positions, for the
    three ways of measuring: ``per sphere`` (each near sample gathers its own copy of the
-   other body: the only way before the per-frame path existed), ``per frame`` (every sample of a frame that holds a near one,
-   against one copy of the body; far samples masked back to +inf) and ``auto`` (the library's
-   default: per frame above ``DENSE_FRAME_SHARE`` of near samples in those frames).
+   other body: the only way before the per-frame path existed), ``per frame`` (every sample
+   of a frame that holds a near one, against one copy of the body; far samples masked back to
+   +inf) and ``auto`` (the library's default: per frame above ``DENSE_FRAME_SHARE`` of near
+   samples in those frames).
 4. Prints the share of near samples, the median ms of ``--repeats`` passes (after one warm-up;
    the three ways take turns within each repeat) for each way, the ratio per sphere / auto,
    and the largest difference of the gaps and of the gradients between the ways (they must
