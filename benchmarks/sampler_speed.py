@@ -180,7 +180,7 @@ def part_times(student, jobs: list, objects: dict, device: str, repeats: int = 3
     calls = {"velocity, CFG (2 passes)": lambda: parts.velocity(z, t, pi, None),
              "decode D(z)": lambda: parts.decode(z, mask),
              "raw energies + ∇_M (S22–S33) at D(z)": lambda: energy_and_gradient(motion),
-             "the same, old broadphase (sample by sample)": lambda: energy_and_gradient_per_sphere(motion),
+             "raw energies + ∇_M at D(z), old broadphase": lambda: energy_and_gradient_per_sphere(motion),
              "raw energies + ∇_M on the clips' ground truth": lambda: energy_and_gradient(truth),
              "B_rho ∇_M E": lambda: parts.jacobian_transpose(z, motion, grads),
              "exact VJP (decode with graph + backward)": exact_vjp,
@@ -190,7 +190,7 @@ def part_times(student, jobs: list, objects: dict, device: str, repeats: int = 3
         times = []
         for _ in range(repeats):
             began = time.perf_counter()
-            with torch.enable_grad() if name.startswith(("raw", "the same", "exact")) else torch.no_grad():
+            with torch.enable_grad() if name.startswith(("raw", "exact")) else torch.no_grad():
                 call()
             if device == "cuda":
                 torch.cuda.synchronize()
